@@ -1,0 +1,311 @@
+"""Typed, validated configs: frozen dataclasses with the paper's simulation values as defaults
+(Table "Simulation hyperparameters", ACT / RoboTwin column), loaded from a TOML file plus
+`section.key=value` overrides.
+
+Loading never guesses: an unknown key, a value of the wrong type or a value out of range fails
+before anything compiles, with a message that names the key, the value and what is allowed.
+The loader (`from_dict`, `apply_overrides`, `load_config`) is generic over any config dataclass,
+so other parts (base-policy training) reuse it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from bcp_jax.distribution import HEAD_KINDS
+from bcp_jax.horizons import validate_horizons
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config key or value that is not allowed."""
+
+
+# ----------------------------------------------------------------------------- the BCP configs
+
+
+@dataclasses.dataclass(frozen=True)
+class HeadConfig:
+    """The continuation head (paper Sec. 3.2)."""
+
+    kind: str = "bernoulli"  # "bernoulli" (BCP) or "softmax" (ablation)
+    num_layers: int = 2  # paper: 2 (ablation: 1 / 4 / 6)
+    num_heads: int = 8  # paper: 8
+    width: int = 256  # not given by the paper
+    mlp_ratio: int = 4
+    init_std: float = 0.02  # "normal" init
+
+    def validate(self, prefix: str = "head") -> None:
+        _check_choice(f"{prefix}.kind", self.kind, HEAD_KINDS)
+        _check_range(f"{prefix}.num_layers", self.num_layers, low=1)
+        _check_range(f"{prefix}.num_heads", self.num_heads, low=1)
+        _check_range(f"{prefix}.width", self.width, low=1)
+        if self.width % self.num_heads:
+            raise ConfigError(
+                f"{prefix}.width={self.width} must be divisible by {prefix}.num_heads={self.num_heads}"
+            )
+        _check_range(f"{prefix}.mlp_ratio", self.mlp_ratio, low=1)
+        _check_range(f"{prefix}.init_std", self.init_std, low=0.0, low_open=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class HorizonConfig:
+    """Prediction horizon H and the candidate execution horizons (paper: H=50, {15, 20, ..., 50})."""
+
+    prediction_horizon: int = 50
+    candidates: tuple[int, ...] = (15, 20, 25, 30, 35, 40, 45, 50)
+    # Horizon of the fixed-strategy reference rollout; 0 means e_M (the largest candidate).
+    reference_horizon: int = 0
+
+    def validate(self, prefix: str = "horizons") -> None:
+        _check_range(f"{prefix}.prediction_horizon", self.prediction_horizon, low=1)
+        try:
+            validate_horizons(self.candidates, self.prediction_horizon)
+        except ValueError as error:
+            raise ConfigError(f"{prefix}.candidates={list(self.candidates)}: {error}") from None
+        _check_range(f"{prefix}.reference_horizon", self.reference_horizon, low=0, high=self.prediction_horizon)
+
+    @property
+    def reference_steps(self) -> int:
+        return self.reference_horizon or self.candidates[-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Trajectory reward: Replanning-Efficiency Reward ("rer") or success only ("success")."""
+
+    kind: str = "rer"
+    delta_plus: float = 0.7
+    delta_minus: float = 0.3
+
+    def validate(self, prefix: str = "reward") -> None:
+        _check_choice(f"{prefix}.kind", self.kind, ("rer", "success"))
+        _check_range(f"{prefix}.delta_plus", self.delta_plus, low=0.0)
+        _check_range(f"{prefix}.delta_minus", self.delta_minus, low=0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class GRPOConfig:
+    """GRPO with a fixed-horizon reference rollout (paper Sec. 3.3)."""
+
+    group_size: int = 8  # G: G-1 adaptive rollouts + 1 reference
+    temperature: float = 1.0  # sampling temperature (ablation: 1.6)
+    clip_low: float = 0.2
+    clip_high: float = 0.28
+    entropy_coef: float = 0.05
+    update_epochs: int = 2
+    batch_decisions: int = 512  # global batch size, in decisions
+    micro_batch: int = 4  # paper's micro batch; only gradient accumulation granularity
+
+    def validate(self, prefix: str = "grpo") -> None:
+        _check_range(f"{prefix}.group_size", self.group_size, low=2)
+        _check_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
+        _check_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
+        _check_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
+        if self.clip_high < self.clip_low:
+            raise ConfigError(
+                f"{prefix}.clip_high={self.clip_high} must be >= {prefix}.clip_low={self.clip_low}"
+            )
+        _check_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
+        _check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
+        _check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
+        _check_range(f"{prefix}.micro_batch", self.micro_batch, low=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """AdamW (paper: lr 1e-4 constant, weight decay 0.001, grad clip 1.0, 300 steps)."""
+
+    learning_rate: float = 1e-4
+    schedule: str = "constant"  # or "cosine" (ablation)
+    weight_decay: float = 0.001
+    grad_clip: float = 1.0
+    train_steps: int = 300
+
+    def validate(self, prefix: str = "optim") -> None:
+        _check_range(f"{prefix}.learning_rate", self.learning_rate, low=0.0, low_open=True)
+        _check_choice(f"{prefix}.schedule", self.schedule, ("constant", "cosine"))
+        _check_range(f"{prefix}.weight_decay", self.weight_decay, low=0.0)
+        _check_range(f"{prefix}.grad_clip", self.grad_clip, low=0.0, low_open=True)
+        _check_range(f"{prefix}.train_steps", self.train_steps, low=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class BCPConfig:
+    """One BCP experiment. Defaults are the paper's simulation values."""
+
+    seed: int = 0
+    task: str = "hang_ring"
+    setting: str = "clean"
+    base_policy: str = "flow"  # name of a shipped base policy, or a path to an exported one
+    head: HeadConfig = HeadConfig()
+    horizons: HorizonConfig = HorizonConfig()
+    reward: RewardConfig = RewardConfig()
+    grpo: GRPOConfig = GRPOConfig()
+    optim: OptimConfig = OptimConfig()
+    out_dir: str = "runs/default"
+
+    def validate(self, prefix: str = "") -> None:
+        _check_range(f"{prefix}seed", self.seed, low=0)
+        _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
+        for field in ("head", "horizons", "reward", "grpo", "optim"):
+            getattr(self, field).validate(f"{prefix}{field}")
+
+
+# ----------------------------------------------------------------------------- validation helpers
+
+
+def _check_choice(key: str, value: Any, allowed: Sequence[Any]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{key}={value!r} is not allowed; allowed: {', '.join(map(repr, allowed))}")
+
+
+def _check_range(key, value, low=None, high=None, low_open=False) -> None:
+    if low is not None and (value <= low if low_open else value < low):
+        raise ConfigError(f"{key}={value!r} must be {'>' if low_open else '>='} {low}")
+    if high is not None and value > high:
+        raise ConfigError(f"{key}={value!r} must be <= {high}")
+
+
+# ----------------------------------------------------------------------------- generic loading
+
+
+def _coerce(key: str, value: Any, annotation: Any) -> Any:
+    """Checks `value` against a field annotation; ints are accepted for floats, lists for tuples."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(annotation)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(key, value, option)
+            except ConfigError as error:
+                errors.append(str(error))
+        raise ConfigError(errors[0] if errors else f"{key}={value!r} has the wrong type")
+    if origin is tuple:
+        args = typing.get_args(annotation)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}={value!r} must be a list, e.g. [15, 20, 25]")
+        element = args[0] if args else Any
+        return tuple(_coerce(f"{key}[{i}]", item, element) for i, item in enumerate(value))
+    if dataclasses.is_dataclass(annotation):
+        if isinstance(value, annotation):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key} must be a table of {annotation.__name__} fields, got {value!r}")
+        return from_dict(annotation, value, prefix=f"{key}.")
+    if annotation is Any:
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} must be true or false")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}={value!r} must be an integer")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}={value!r} must be a number")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}={value!r} must be a string")
+        return value
+    raise ConfigError(f"{key}: unsupported field type {annotation!r}")
+
+
+def from_dict(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
+    """Builds config dataclass `cls` from a (nested) mapping; unknown keys are refused.
+
+    Does not run `validate()` (so that overrides can be applied first): `load_config` does.
+    """
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - fields)
+    if unknown:
+        raise ConfigError(
+            f"unknown config key {prefix}{unknown[0]!s}; allowed keys here: "
+            f"{', '.join(prefix + name for name in sorted(fields))}"
+        )
+    kwargs = {name: _coerce(f"{prefix}{name}", value, hints[name]) for name, value in values.items()}
+    return cls(**kwargs)
+
+
+def _parse_value(text: str) -> Any:
+    """Parses an override's value as a TOML value (`1e-4`, `[20, 30]`, `true`, `"x"`); bare words
+    that are not TOML values are taken as strings (`head.kind=softmax`)."""
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(config: T, overrides: Sequence[str]) -> T:
+    """Returns `config` with `section.key=value` overrides applied (each checked like a file value)."""
+    for override in overrides:
+        if "=" not in override:
+            raise ConfigError(f"override {override!r} must look like section.key=value")
+        dotted, text = override.split("=", 1)
+        path = dotted.strip().split(".")
+        config = _replace_path(config, path, _parse_value(text.strip()), prefix="")
+    return config
+
+
+def _replace_path(config, path, value, prefix):
+    name = path[0]
+    fields = {f.name for f in dataclasses.fields(config)}
+    if name not in fields:
+        raise ConfigError(
+            f"unknown config key {prefix}{name}; allowed keys here: "
+            f"{', '.join(prefix + field for field in sorted(fields))}"
+        )
+    hints = typing.get_type_hints(type(config))
+    if len(path) == 1:
+        return dataclasses.replace(config, **{name: _coerce(prefix + name, value, hints[name])})
+    child = getattr(config, name)
+    if not dataclasses.is_dataclass(child):
+        raise ConfigError(f"{prefix}{name} is a value, not a section: cannot set {prefix}{'.'.join(path)}")
+    return dataclasses.replace(config, **{name: _replace_path(child, path[1:], value, f"{prefix}{name}.")})
+
+
+def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
+    """Loads `cls` from an optional TOML file, applies overrides, validates, and returns it."""
+    values: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {path} does not exist")
+        try:
+            values = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError(f"config file {path} is not valid TOML: {error}") from None
+    config = apply_overrides(from_dict(cls, values), overrides)
+    validate = getattr(config, "validate", None)
+    if validate is not None:
+        validate()
+    return config
+
+
+def to_dict(config) -> dict[str, Any]:
+    """A config as plain nested dicts and lists (for manifests, logs and TOML round trips)."""
+    return _plain(dataclasses.asdict(config))
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {key: _plain(val) for key, val in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(val) for val in value]
+    return value
