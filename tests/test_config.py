@@ -1,0 +1,84 @@
+"""Typed configs: paper defaults, files plus overrides, errors that name the key."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from bcp_jax import BCPConfig, ConfigError, load_config, to_dict
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def test_defaults_are_the_paper_values():
+    config = BCPConfig()
+    assert config.grpo.group_size == 8 and config.grpo.temperature == 1.0
+    assert (config.grpo.clip_low, config.grpo.clip_high, config.grpo.entropy_coef) == (0.2, 0.28, 0.05)
+    assert (config.grpo.update_epochs, config.grpo.batch_decisions) == (2, 512)
+    assert (config.reward.delta_plus, config.reward.delta_minus) == (0.7, 0.3)
+    assert config.optim == dataclasses.replace(config.optim, learning_rate=1e-4, schedule="constant",
+                                               weight_decay=0.001, grad_clip=1.0, train_steps=300)
+    assert config.horizons.candidates == (15, 20, 25, 30, 35, 40, 45, 50)
+    assert config.horizons.prediction_horizon == 50 and config.horizons.reference_steps == 50
+    assert (config.head.kind, config.head.num_layers, config.head.num_heads) == ("bernoulli", 2, 8)
+
+
+def test_default_file_equals_dataclass_defaults():
+    assert load_config(BCPConfig, CONFIGS / "default.toml") == dataclasses.replace(BCPConfig())
+
+
+@pytest.mark.parametrize("path", sorted((CONFIGS / "ablations").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_config_loads_and_differs_from_default(path):
+    config = load_config(BCPConfig, path)
+    assert config != BCPConfig()
+
+
+def test_overrides_are_typed():
+    config = load_config(
+        BCPConfig,
+        CONFIGS / "default.toml",
+        ["grpo.temperature=1.6", "head.kind=softmax", "horizons.candidates=[20, 30, 40, 50]", "optim.learning_rate=3e-4", "seed=7"],
+    )
+    assert config.grpo.temperature == 1.6 and isinstance(config.grpo.temperature, float)
+    assert config.head.kind == "softmax"
+    assert config.horizons.candidates == (20, 30, 40, 50)
+    assert config.optim.learning_rate == 3e-4 and config.seed == 7
+    assert to_dict(config)["horizons"]["candidates"] == [20, 30, 40, 50]
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("grpo.tempreature=1.6", r"unknown config key grpo\.tempreature.*grpo\.temperature"),
+        ("nonsense=1", "unknown config key nonsense"),
+        ("head.kind=ordinal", r"head\.kind='ordinal' is not allowed; allowed: 'bernoulli', 'softmax'"),
+        ("horizons.candidates=[50, 40]", r"horizons\.candidates=\[50, 40\].*strictly increasing"),
+        ("horizons.candidates=[15, 60]", r"horizons\.candidates.*outside \[1, 50\]"),
+        ("grpo.group_size=1", r"grpo\.group_size=1 must be >= 2"),
+        ("grpo.group_size=2.5", r"grpo\.group_size=2\.5 must be an integer"),
+        ("grpo.clip_high=0.1", r"grpo\.clip_high=0\.1 must be >= grpo\.clip_low=0\.2"),
+        ("grpo.temperature=0", r"grpo\.temperature=0\.0 must be > 0"),
+        ("optim.schedule=linear", r"optim\.schedule='linear' is not allowed"),
+        ("setting=noisy", r"setting='noisy' is not allowed; allowed: 'clean', 'randomized'"),
+        ("head.width=30", r"head\.width=30 must be divisible by head\.num_heads=8"),
+        ("grpo=3", r"grpo must be a table"),
+        ("seed.value=3", r"seed is a value, not a section"),
+        ("temperature", r"must look like section\.key=value"),
+    ],
+)
+def test_bad_values_name_the_key(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(BCPConfig, None, [override])
+
+
+def test_bad_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grpo]\ngroup_sise = 8\n")
+    with pytest.raises(ConfigError, match=r"unknown config key grpo\.group_sise"):
+        load_config(BCPConfig, bad)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(BCPConfig, tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[grpo\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(BCPConfig, broken)
