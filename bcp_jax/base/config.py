@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
+from bcp_jax.config import ConfigError, load_config
+
 KINDS = ("flow", "act")
 TIME_SCHEDULES = ("beta", "uniform")
 LR_SCHEDULES = ("cosine", "constant")
@@ -89,7 +91,7 @@ class BaseTrainConfig:
 
     def validate(self) -> "BaseTrainConfig":
         def bad(key, value, allowed):
-            raise ValueError(f"config key {key!r} = {value!r} is not allowed; expected {allowed}")
+            raise ConfigError(f"{key}={value!r} is not allowed; expected {allowed}")
 
         m, d, o = self.model, self.demos, self.optim
         if m.kind not in KINDS:
@@ -135,6 +137,4 @@ class BaseTrainConfig:
 
 def load_base_config(path: str | None = None, overrides: Sequence[str] = ()) -> BaseTrainConfig:
     """Load ``BaseTrainConfig`` from TOML plus ``key=value`` overrides, then validate it."""
-    from bcp_jax.config import load_config
-
     return load_config(BaseTrainConfig, path, overrides).validate()

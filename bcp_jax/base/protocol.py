@@ -129,7 +129,7 @@ def check_spec_matches(found: PolicySpec, expected: Mapping[str, Any] | PolicySp
             want = {k: ({"shape": list(v.shape), "dtype": jnp.dtype(v.dtype).name}
                         if hasattr(v, "shape") else {"shape": list(v["shape"]), "dtype": str(v["dtype"])})
                     for k, v in want.items()}
-            for k in sorted(set(want) | set(have)):
+            for k in sorted(want):
                 if want.get(k) != have.get(k):
                     problems.append(f"obs_shapes[{k!r}]: {what} has {have.get(k)}, expected {want.get(k)}")
         elif field == "tasks":

@@ -1,0 +1,257 @@
+"""Scripted-expert demonstrations: batched, jitted collection and the on-disk format.
+
+Collection (per task, ``setting="clean"``): ``batch_envs`` episodes are rolled out in one jitted,
+vmapped ``lax.scan`` over the episode. At every control step the expert plans a chunk of ``H``
+from the state's *noisy* observation (``Env.expert_chunk_from_state``); every ``record_every``
+steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The arm
+executes the expert's plan open loop and the expert re-plans from a fresh noisy observation every
+``replan_every`` steps (random phase per episode), so the visited states look like those of a
+chunked policy. Steps after the episode ended are not recorded. With ``only_success`` only
+episodes the expert finished are kept.
+
+On-disk format (directory ``dir``; no pickle anywhere, read with ``np.load(allow_pickle=False)``):
+
+  ``<task>.npz`` arrays, ``M`` = recorded pairs of the task:
+    ``obs.proprio``     (M, P)      float32
+    ``obs.objects``     (M, K, D_o) float32
+    ``obs.object_type`` (M, K)      int32
+    ``obs.object_mask`` (M, K)      bool
+    ``obs.task_id``     (M,)        int32
+    ``actions``         (M, H, d_a) float32   expert chunk from that step (absolute targets)
+    ``episode``         (M,)        int32     episode index within the task
+    ``step``            (M,)        int32     control step of the observation
+  ``manifest.json``: ``{"format": "bcp_jax.demos/1", "horizon", "action_dim", "setting",
+    "obs_shapes": {key: {"shape", "dtype"}}, "tasks": {task: {"file", "sha256", "num_pairs",
+    "num_episodes", "expert_success_rate", "task_id"}}, "config": {...}, "versions": {...}}``.
+Files are written to a temporary name and renamed (atomic); ``load_demos`` checks the manifest
+(format, horizon, shapes, checksums) and refuses a mismatch naming both values.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import time
+from typing import Callable, Mapping, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcp_jax.base.config import DemoConfig
+from bcp_jax.base.protocol import OBS_KEYS
+
+FORMAT = "bcp_jax.demos/1"
+MANIFEST = "manifest.json"
+
+
+class DemoSet(NamedTuple):
+    """Demos in memory: ``obs`` dict of (M, ...) arrays, ``actions (M, H, d_a)``, the manifest."""
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    manifest: dict
+
+
+def versions() -> dict[str, str]:
+    import flax
+    import mujoco
+    return {"jax": jax.__version__, "flax": flax.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
+
+
+def atomic_write_bytes(path: str, data: bytes) -> None:
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-" + os.path.basename(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def atomic_write_json(path: str, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def sha256_file(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, replan_every: int):
+    """Jitted ``collect(key) -> dict`` rolling out ``batch_envs`` expert episodes of ``env``.
+
+    Returns arrays with leading ``(T_rec, batch_envs)``: ``obs`` dict, ``actions (.., H, d_a)``,
+    ``valid`` (recorded before the episode ended), ``step``; plus ``success (batch_envs,)``.
+    """
+    T = env.episode_length
+    n_rec = -(-T // record_every)
+
+    def one_step(carry, t):
+        state, plan, since, offset, key = carry
+        key, k_exp = jax.random.split(key)
+        fresh = env.expert_chunk_from_state(state, k_exp, horizon)           # (H, d_a)
+        replan = (t == 0) | ((t + offset) % replan_every == 0) | (since >= horizon)
+        plan = jnp.where(replan, fresh, plan)
+        since = jnp.where(replan, 0, since)
+        record = {"obs": state.obs, "actions": fresh, "valid": state.done < 0.5, "step": state.info["step"]}
+        state = env.step(state, plan[since])
+        return (state, plan, since + 1, offset, key), record
+
+    def episode(key):
+        k_reset, k_off, k_loop = jax.random.split(key, 3)
+        state = env.reset(k_reset)
+        offset = jax.random.randint(k_off, (), 0, replan_every)
+        plan = jnp.zeros((horizon, env.action_size), jnp.float32)
+        carry = (state, plan, jnp.zeros((), jnp.int32), offset, k_loop)
+
+        def rec_block(carry, i):
+            carry, recs = jax.lax.scan(one_step, carry, i * record_every + jnp.arange(record_every))
+            return carry, jax.tree.map(lambda x: x[0], recs)
+
+        carry, recs = jax.lax.scan(rec_block, carry, jnp.arange(n_rec))
+        return recs, carry[0].metrics["success"]
+
+    @jax.jit
+    def collect(key):
+        recs, success = jax.vmap(episode)(jax.random.split(key, batch_envs))
+        recs = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), recs)  # (T_rec, B, ...)
+        return {**recs, "success": success}
+
+    return collect
+
+
+def collect_task(task: str, cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None) -> dict:
+    """Collect ``cfg.episodes_per_task`` expert episodes of ``task``; returns numpy arrays (M, ...)."""
+    import envs_mjx
+
+    env = envs_mjx.make(task, cfg.setting)
+    collect = make_collect_fn(env, horizon, cfg.batch_envs, cfg.record_every, cfg.replan_every)
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), envs_mjx.list_tasks().index(task))
+    n_batches = -(-cfg.episodes_per_task // cfg.batch_envs)
+    parts, successes = [], []
+    for b in range(n_batches):
+        t0 = time.time()
+        out = jax.device_get(collect(jax.random.fold_in(key, b)))
+        n_take = min(cfg.batch_envs, cfg.episodes_per_task - b * cfg.batch_envs)
+        succ = out["success"][:n_take] > 0.5
+        successes.append(succ)
+        keep_ep = succ if cfg.only_success else np.ones_like(succ)
+        valid = out["valid"][:, :n_take] & keep_ep[None, :]            # (T_rec, n_take)
+        ep_ids = b * cfg.batch_envs + np.arange(n_take)
+        ei, ti = np.nonzero(valid.T)                                    # episode-major order
+        pick = lambda x: x[:, :n_take][ti, ei]                          # arrays are (T_rec, B, ...)
+        parts.append({
+            "obs": {k: pick(out["obs"][k]) for k in OBS_KEYS},
+            "actions": pick(out["actions"]),
+            "episode": ep_ids[ei].astype(np.int32),
+            "step": pick(out["step"]).astype(np.int32),
+        })
+        if progress:
+            progress(f"{task}: batch {b + 1}/{n_batches}, expert success {succ.mean():.2f}, "
+                     f"{valid.sum()} pairs, {time.time() - t0:.1f}s")
+    succ_all = np.concatenate(successes)
+    data = {
+        "obs": {k: np.concatenate([p["obs"][k] for p in parts]) for k in OBS_KEYS},
+        "actions": np.concatenate([p["actions"] for p in parts]).astype(np.float32),
+        "episode": np.concatenate([p["episode"] for p in parts]),
+        "step": np.concatenate([p["step"] for p in parts]),
+        "expert_success_rate": float(succ_all.mean()),
+        "num_episodes": int(succ_all.sum() if cfg.only_success else succ_all.size),
+        "task_id": int(envs_mjx.list_tasks().index(task)),
+    }
+    return data
+
+
+def save_task_demos(directory: str, task: str, data: dict) -> dict:
+    """Write ``<directory>/<task>.npz`` atomically; return its manifest entry."""
+    os.makedirs(directory, exist_ok=True)
+    arrays = {f"obs.{k}": np.ascontiguousarray(v) for k, v in data["obs"].items()}
+    arrays.update(actions=data["actions"], episode=data["episode"], step=data["step"])
+    path = os.path.join(directory, f"{task}.npz")
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".tmp-{task}", suffix=".npz")
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+    return {"file": f"{task}.npz", "sha256": sha256_file(path), "num_pairs": int(data["actions"].shape[0]),
+            "num_episodes": data["num_episodes"], "expert_success_rate": data["expert_success_rate"],
+            "task_id": data["task_id"]}
+
+
+def collect_demos(cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None) -> dict:
+    """Collect and save demos of every task in ``cfg.tasks`` (all tasks if empty); return the manifest."""
+    import envs_mjx
+
+    tasks = tuple(cfg.tasks) or tuple(envs_mjx.list_tasks())
+    manifest = {"format": FORMAT, "horizon": horizon, "action_dim": None, "setting": cfg.setting,
+                "obs_shapes": None, "tasks": {}, "config": dataclasses.asdict(cfg), "versions": versions()}
+    for task in tasks:
+        data = collect_task(task, cfg, horizon, progress)
+        manifest["tasks"][task] = save_task_demos(cfg.dir, task, data)
+        manifest["action_dim"] = int(data["actions"].shape[-1])
+        manifest["obs_shapes"] = {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()}
+        atomic_write_json(os.path.join(cfg.dir, MANIFEST), manifest)  # after each task: resumable
+    return manifest
+
+
+def read_manifest(directory: str) -> dict | None:
+    path = os.path.join(directory, MANIFEST)
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def load_demos(directory: str, tasks: Sequence[str] | None = None, horizon: int | None = None,
+               obs_shapes: Mapping[str, tuple] | None = None) -> DemoSet:
+    """Load demos of ``tasks`` (all in the manifest if None) and check them against expectations.
+
+    Raises ``ValueError`` naming both values if the format, horizon or observation shapes differ,
+    a task is missing or a file's checksum does not match its manifest.
+    """
+    man = read_manifest(directory)
+    if man is None:
+        raise FileNotFoundError(f"no demo manifest {os.path.join(directory, MANIFEST)}")
+    if man.get("format") != FORMAT:
+        raise ValueError(f"demo format in {directory} is {man.get('format')!r}, expected {FORMAT!r}")
+    if horizon is not None and man["horizon"] != horizon:
+        raise ValueError(f"demos in {directory} have horizon {man['horizon']}, expected {horizon}")
+    if obs_shapes is not None:
+        for k, (shape, dtype) in obs_shapes.items():
+            got = man["obs_shapes"].get(k)
+            if got is None or tuple(got["shape"]) != tuple(shape) or got["dtype"] != dtype:
+                raise ValueError(f"demos in {directory}: obs {k!r} is {got}, expected shape {list(shape)} dtype {dtype}")
+    tasks = list(tasks) if tasks else list(man["tasks"])
+    missing = [t for t in tasks if t not in man["tasks"]]
+    if missing:
+        raise ValueError(f"demos in {directory} have tasks {sorted(man['tasks'])}, expected also {missing}")
+    obs = {k: [] for k in OBS_KEYS}
+    acts, eps, steps = [], [], []
+    for t in tasks:
+        entry = man["tasks"][t]
+        path = os.path.join(directory, entry["file"])
+        digest = sha256_file(path)
+        if digest != entry["sha256"]:
+            raise ValueError(f"{path}: sha256 {digest} does not match the manifest's {entry['sha256']}")
+        with np.load(path, allow_pickle=False) as z:
+            for k in OBS_KEYS:
+                obs[k].append(z[f"obs.{k}"])
+            acts.append(z["actions"])
+            eps.append(z["episode"])
+            steps.append(z["step"])
+    man = {**man, "loaded_tasks": tasks}
+    return DemoSet({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(acts),
+                   np.concatenate(eps), np.concatenate(steps), man)

@@ -1,0 +1,122 @@
+"""Export a base policy with ``jax.export`` (params baked in) and load it back as the same pure fn.
+
+Artifact = a directory with
+  ``policy.jaxexport``  the serialized ``jax.export.Exported`` (StableHLO bytecode, no pickle);
+  ``manifest.json``     ``{"format": "bcp_jax.base_policy/1", "spec": PolicySpec.to_dict(),
+                          "platforms", "input_signature", "sha256", "stats", "train", "versions"}``.
+The exported function takes plain arrays: ``(obs dict with leading symbolic batch "b", key_data
+uint32[2])`` and returns the plain dict ``{"actions", "velocity", "tokens"}``; it is lowered for
+``("cpu", "cuda")`` so one artifact runs on both. :func:`load_policy` returns a
+:class:`~bcp_jax.base.protocol.BasePolicy` whose ``apply(params, obs, key)`` follows the
+protocol (``params`` is ``{}`` and ignored: the weights are inside the artifact) and checks the
+manifest against what the caller expects first, refusing a mismatch with a message naming both.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from typing import Any, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcp_jax.base.demos import atomic_write_bytes, atomic_write_json, versions
+from bcp_jax.base.protocol import BasePolicy, PolicySpec, as_typed_key, check_observation, check_spec_matches
+
+FORMAT = "bcp_jax.base_policy/1"
+BLOB = "policy.jaxexport"
+MANIFEST = "manifest.json"
+PLATFORMS = ("cpu", "cuda")
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets", "base")
+
+
+def export_policy(policy_fn, params, spec: PolicySpec, directory: str, platforms=PLATFORMS,
+                  extra: Mapping[str, Any] | None = None) -> dict:
+    """Export ``policy_fn(params, obs, key)`` with ``params`` baked in; write blob + manifest atomically.
+
+    Returns the manifest.
+    """
+    params = jax.tree.map(jnp.asarray, params)
+
+    def exported_fn(obs, key_data):
+        out = policy_fn(params, obs, jax.random.wrap_key_data(key_data))
+        return {k: out[k] for k in ("actions", "velocity", "tokens")}
+
+    obs_struct = spec.obs_struct("b")
+    key_struct = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    exp = jax.export.export(jax.jit(exported_fn), platforms=tuple(platforms))(obs_struct, key_struct)
+    blob = bytes(exp.serialize())
+    atomic_write_bytes(os.path.join(directory, BLOB), blob)
+    manifest = {
+        "format": FORMAT,
+        "spec": spec.to_dict(),
+        "platforms": list(exp.platforms),
+        "input_signature": {"obs": {k: {"shape": ["b", *v[0]], "dtype": v[1]} for k, v in spec.obs_shapes.items()},
+                            "key_data": {"shape": [2], "dtype": "uint32"}},
+        "output_signature": {k: ["b", *s] for k, s in spec.output_shapes().items()},
+        "sha256": hashlib.sha256(blob).hexdigest(),
+        "blob": BLOB,
+        "versions": versions(),
+        **(dict(extra) if extra else {}),
+    }
+    atomic_write_json(os.path.join(directory, MANIFEST), manifest)
+    return manifest
+
+
+def resolve_policy_path(name_or_path: str) -> str:
+    """A shipped default (``"flow"``, ``"act"``: ``bcp_jax/assets/base/<name>``) or a directory."""
+    if os.path.isdir(name_or_path):
+        return name_or_path
+    shipped = os.path.join(ASSETS, name_or_path)
+    if os.path.isdir(shipped):
+        return shipped
+    avail = sorted(d for d in os.listdir(ASSETS) if os.path.isdir(os.path.join(ASSETS, d))) if os.path.isdir(ASSETS) else []
+    raise FileNotFoundError(f"base policy {name_or_path!r} is neither a directory nor a shipped default "
+                            f"(shipped: {avail} in {ASSETS})")
+
+
+def read_policy_manifest(name_or_path: str) -> dict:
+    path = os.path.join(resolve_policy_path(name_or_path), MANIFEST)
+    with open(path) as f:
+        man = json.load(f)
+    if man.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {man.get('format')!r}, expected {FORMAT!r}")
+    return man
+
+
+def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None = None,
+                check_inputs: bool = True) -> BasePolicy:
+    """Load an exported base policy; return ``BasePolicy(apply, params={}, spec)``.
+
+    ``expect``: fields the caller needs, e.g. ``{"horizon": 50, "action_dim": 5,
+    "obs_shapes": envs_mjx.OBS_SPEC, "tasks": ["lift_cube"]}`` (or a full ``PolicySpec``). A
+    mismatch raises ``ValueError`` naming the artifact's value and the expected one. The blob's
+    sha256 is checked against the manifest. ``apply`` is jit-able (not vmappable: batch instead).
+    """
+    directory = resolve_policy_path(name_or_path)
+    man = read_policy_manifest(directory)
+    spec = PolicySpec.from_dict(man["spec"])
+    if expect is not None:
+        check_spec_matches(spec, expect, what=f"exported base policy {directory}")
+    with open(os.path.join(directory, man.get("blob", BLOB)), "rb") as f:
+        blob = f.read()
+    digest = hashlib.sha256(blob).hexdigest()
+    if digest != man["sha256"]:
+        raise ValueError(f"{directory}: blob sha256 {digest} does not match the manifest's {man['sha256']}")
+    exp = jax.export.deserialize(bytearray(blob))
+    obs_keys = tuple(spec.obs_shapes)
+
+    def apply(params, obs, key):
+        del params
+        if check_inputs:
+            check_observation(obs, spec)
+        key_data = jax.random.key_data(as_typed_key(key))
+        return dict(exp.call({k: obs[k] for k in obs_keys}, key_data))
+
+    return BasePolicy(apply, {}, spec)
+
+
+def manifest_stats(man: dict) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v, np.float32) for k, v in man.get("stats", {}).items()}
