@@ -1,0 +1,46 @@
+<!-- Task stack_blocks: pick the top cube and stack it on the base cube (centres within 1.5 cm). -->
+<mujoco model="stack_blocks">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.005" iterations="5" ls_iterations="8" integrator="implicitfast">
+    <flag eulerdamp="disable"/>
+  </option>
+  <include file="gantry_robot.xml"/>
+  <default>
+    <default class="object">
+      <!-- objects: collide with the floor (1), the finger pads (2) and static fixtures (8) -->
+      <geom contype="1" conaffinity="11" condim="4" friction="1.0 0.02 0.001" density="0"/>
+    </default>
+    <default class="fixture">
+      <!-- static fixtures: collide with objects only (never with the floor or the fingers) -->
+      <geom contype="8" conaffinity="0" condim="3" friction="0.6 0.02 0.001" density="0" rgba="0.55 0.45 0.35 1"/>
+    </default>
+    <default class="marker">
+      <geom contype="0" conaffinity="0" density="0"/>
+    </default>
+  </default>
+  <worldbody>
+    <light pos="0 0 1.5" dir="0 0 -1"/>
+    <geom name="floor" type="plane" size="0.6 0.6 0.05" contype="1" conaffinity="1" rgba="0.8 0.75 0.7 1"/>
+    <body name="cube" pos="0.1 0 0.02">
+      <freejoint name="cube"/>
+      <inertial pos="0 0 0" mass="0.1" diaginertia="2.7e-5 2.7e-5 2.7e-5"/>
+      <geom name="cube" class="object" type="box" size="0.02 0.02 0.02" rgba="0.2 0.5 0.9 1"/>
+    </body>
+    <body name="base" pos="-0.1 0.1 0.02">
+      <freejoint name="base"/>
+      <inertial pos="0 0 0" mass="0.3" diaginertia="8e-5 8e-5 8e-5"/>
+      <geom name="base" class="object" type="box" size="0.02 0.02 0.02" rgba="0.9 0.4 0.2 1"/>
+    </body>
+    <!-- distractors (randomized setting only; removed from the clean model) -->
+    <body name="distractor0" pos="0.3 0.3 0.015">
+      <freejoint name="distractor0"/>
+      <inertial pos="0 0 0" mass="0.05" diaginertia="7.5e-6 7.5e-6 7.5e-6"/>
+      <geom name="distractor0" class="object" type="box" size="0.015 0.015 0.015" rgba="0.6 0.6 0.6 1"/>
+    </body>
+    <body name="distractor1" pos="-0.3 0.3 0.015">
+      <freejoint name="distractor1"/>
+      <inertial pos="0 0 0" mass="0.05" diaginertia="7.5e-6 7.5e-6 7.5e-6"/>
+      <geom name="distractor1" class="object" type="box" size="0.015 0.015 0.015" rgba="0.6 0.6 0.6 1"/>
+    </body>
+  </worldbody>
+</mujoco>

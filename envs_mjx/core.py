@@ -1,0 +1,520 @@
+"""Shared machinery of the MJX tasks: State, configs, the noise model and the gantry-arm env.
+
+Follows MuJoCo Playground's layout (`mujoco_playground/_src/mjx_env.py`): a flax-struct `State`
+(data, obs, reward, done, metrics, info), pure `reset(key)` / `step(state, action)`, MuJoCo ids
+looked up once at construction so traced code only indexes arrays.
+
+Everything is unbatched; callers `jax.vmap`. Per-env randomisation (static fixture poses, object
+mass and friction) lives in `state.info` and replaces the matching `mjx.Model` fields inside
+`step`, so a vmapped step sees a batched model (Playground's in_axes trick, done per env).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any, ClassVar, Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+ASSETS = os.path.join(os.path.dirname(__file__), "assets")
+
+# Observation layout, identical for every task (see docs/ENVS.md).
+PROPRIO_DIM = 12  # tcp xyz (3), sin/cos yaw (2), finger opening (1), last action (5), time (1)
+MAX_OBJECTS = 4  # object tokens (task objects first, then distractors, then padding)
+OBJECT_DIM = 8  # noisy position (3), noisy yaw as sin, cos (2), half extents (3)
+ACTION_DIM = 5  # absolute targets: x, y, z (m), yaw (rad), finger command in [0, 1]
+FINGER_TRAVEL = 0.04  # finger slide range (m); command 1 drives both fingers fully closed
+
+# Object type ids (0 = padding); shared by all tasks so one policy reads every task.
+OBJECT_TYPES = {
+    "cube": 1,
+    "pad": 2,
+    "base_cube": 3,
+    "peg": 4,
+    "socket": 5,
+    "ball": 6,
+    "basket": 7,
+    "button_first": 8,
+    "button_second": 9,
+    "ring": 10,
+    "post": 11,
+    "distractor": 12,
+}
+
+ACTION_LOW = np.array([-0.45, -0.45, 0.026, -3.2, 0.0], np.float32)
+ACTION_HIGH = np.array([0.45, 0.45, 0.45, 3.2, 1.0], np.float32)
+
+
+@struct.dataclass
+class State:
+    """Playground-style env state. `info` holds the rng, the step counter and per-env fields."""
+
+    data: mjx.Data
+    obs: dict
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict
+    info: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Every knob of a task. `make(name, setting, **overrides)` replaces fields by name.
+
+    Noise model (per object token, per observation; d = |tcp - object centre| in metres):
+      sigma_pos = obs_pos_sigma0 + obs_pos_slope * d  (+ occlusion_pos_sigma if d < occlusion_radius)
+      sigma_yaw = obs_yaw_sigma0 + obs_yaw_slope * d  (+ occlusion_yaw_sigma if d < occlusion_radius)
+    applied to x, y (z gets `obs_z_scale` times sigma_pos) and to the yaw before sin/cos.
+    """
+
+    episode_length: int = 250
+    ctrl_dt: float = 0.02
+    n_substeps: int = 4
+    # observation noise
+    obs_pos_sigma0: float = 0.002
+    obs_pos_slope: float = 0.08
+    obs_z_scale: float = 0.5
+    obs_yaw_sigma0: float = 0.02
+    obs_yaw_slope: float = 0.5
+    occlusion_radius: float = 0.05
+    occlusion_pos_sigma: float = 0.03
+    occlusion_yaw_sigma: float = 0.3
+    # actuation noise: per step N(0, action_noise) on x, y, z targets plus a per-episode bias
+    action_noise: float = 0.001
+    action_bias: float = 0.0
+    # instance sampling: pick object x in [x_near, x_far] (mirrored at random), |y| <= y_range
+    x_near: float = 0.06
+    x_far: float = 0.16
+    y_range: float = 0.10
+    yaw_range: float = 0.4
+    home_jitter: float = 0.0
+    # physical randomisation
+    mass_scale: tuple = (1.0, 1.0)
+    friction_scale: tuple = (1.0, 1.0)
+    distractors: bool = False
+    # mid-episode disturbance: object kicked with a horizontal speed in the range at a step in
+    # [disturb_start, disturb_end); probability disturb_prob per episode
+    disturb_prob: float = 0.0
+    disturb_speed: tuple = (0.3, 0.7)
+    disturb_start: int = 10
+    disturb_end: int = 40
+
+
+CLEAN = EnvConfig()
+RANDOMIZED = dataclasses.replace(
+    CLEAN,
+    obs_pos_sigma0=0.003,
+    obs_pos_slope=0.12,
+    occlusion_pos_sigma=0.04,
+    action_noise=0.002,
+    action_bias=0.003,
+    x_near=0.04,
+    x_far=0.22,
+    y_range=0.16,
+    yaw_range=0.78,
+    home_jitter=0.02,
+    mass_scale=(0.6, 1.6),
+    friction_scale=(0.7, 1.3),
+    distractors=True,
+    disturb_prob=0.5,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSpec:
+    """One observed object: MuJoCo body name, type id key, half extents for the token."""
+
+    body: str
+    kind: str
+    size: tuple
+    free: bool  # True: has a freejoint (pose set in qpos); False: static fixture (body_pos)
+
+
+def min_jerk(s: jax.Array) -> jax.Array:
+    """Min-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on s in [0, 1]."""
+    s = jnp.clip(s, 0.0, 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+
+
+def quat_yaw(q: jax.Array) -> jax.Array:
+    """Yaw of a (w, x, y, z) quaternion."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def yaw_quat(yaw: jax.Array) -> jax.Array:
+    return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
+
+
+def plan_keyframes(
+    step: jax.Array, times: np.ndarray, keyframes: jax.Array, last_action: jax.Array, horizon: int
+) -> jax.Array:
+    """Time-parametrised min-jerk plan through keyframes, continued from the last command.
+
+    Segment k runs from `times[k]` to `times[k+1]` and ends at `keyframes[k+1]`. The segment
+    that contains `step` is finished from the last command `L` with the rest of the min-jerk
+    profile, `L + (kf - L) * (m(s) - m(s0)) / (1 - m(s0))`, so replanning every step with the same
+    keyframes reproduces the min-jerk path exactly, and a replan with new keyframes bends the path
+    from where the command is (no jump). Later segments interpolate keyframe to keyframe. After
+    the last keyframe the command settles on it over `HOLD_STEPS`.
+
+    Args:
+      step: () int, the episode step of the first planned action.
+      times: (n,) static increasing ints, keyframe times in control steps (the same for every
+        instance of a task, so critical moments fall at the same step).
+      keyframes: (n, 5) targets (x, y, z, yaw, finger) reached at those times.
+      last_action: (5,) the command applied at `step - 1`.
+      horizon: static number of actions.
+    Returns:
+      (horizon, 5) absolute targets for steps step .. step + horizon - 1.
+    """
+    n = len(times)
+    times_ext = jnp.asarray(list(times) + [10**6], jnp.int32)
+    kfs = jnp.concatenate([keyframes, keyframes[-1:]], 0)  # a hold segment after the last keyframe
+    k_now = jnp.clip(jnp.searchsorted(times_ext, step, side="right") - 1, 0, n - 1)
+    # in the hold segment the "segment" is [step, step + HOLD_STEPS)
+    t0_now = jnp.where(k_now >= n - 1, step, times_ext[k_now])
+    t1_now = jnp.where(k_now >= n - 1, step + HOLD_STEPS, times_ext[k_now + 1])
+    end_now = kfs[k_now + 1]
+    m0 = min_jerk((step - t0_now) / jnp.maximum(t1_now - t0_now, 1))
+
+    def target(tau):
+        k = jnp.clip(jnp.searchsorted(times_ext, tau, side="right") - 1, 0, n - 1)
+        current = k == k_now
+        t0 = jnp.where(current, t0_now, times_ext[k])
+        t1 = jnp.where(current, t1_now, times_ext[k + 1])
+        m = min_jerk((tau + 1 - t0) / jnp.maximum(t1 - t0, 1))
+        frac = (m - m0) / jnp.maximum(1.0 - m0, 1e-6)
+        in_current = last_action + (end_now - last_action) * frac
+        a, b = kfs[k], kfs[k + 1]
+        later = a + (b - a) * m
+        hold = kfs[n - 1]
+        out = jnp.where(current, in_current, jnp.where(k >= n - 1, hold, later))
+        return out
+
+    return jax.vmap(target)(step + jnp.arange(horizon))
+
+
+HOLD_STEPS = 10
+
+
+class GantryEnv:
+    """Base class: a gantry arm with a parallel gripper and a few task objects.
+
+    Subclasses set `name`, `xml`, `objects`, `kf_times` and implement `_sample_instance`,
+    `_keyframes`, `_success` (and optionally `_update_task_info`).
+    """
+
+    name: ClassVar[str] = ""
+    xml: ClassVar[str] = ""
+    objects: ClassVar[Sequence[ObjectSpec]] = ()
+    kf_times: ClassVar[Sequence[int]] = ()
+    main_object: ClassVar[str] = ""  # body kicked by the mid-episode disturbance ("" = none)
+    home: ClassVar[tuple] = (0.0, 0.0, 0.18)
+
+    def __init__(self, config: EnvConfig, task_id: int = 0):
+        self.config = config
+        self.task_id = task_id
+        spec = mujoco.MjSpec.from_file(os.path.join(ASSETS, self.xml))
+        self.distractor_names = ("distractor0", "distractor1") if config.distractors else ()
+        if not config.distractors:
+            for name in ("distractor0", "distractor1"):
+                spec.delete(spec.body(name))
+        mj = spec.compile()
+        mj.opt.timestep = config.ctrl_dt / config.n_substeps
+        self.mj_model = mj
+        self._mjx_model = mjx.put_model(mj, impl="jax")
+        self._data0 = mjx.make_data(mj, impl="jax")
+
+        def jid(name):
+            return mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+        def bid(name):
+            return mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+
+        self._robot_qadr = np.array([mj.jnt_qposadr[jid(n)] for n in ("x", "y", "z", "yaw")])
+        self._finger_qadr = np.array([mj.jnt_qposadr[jid(n)] for n in ("finger_left", "finger_right")])
+        self._tcp_site = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        tokens = list(self.objects) + [
+            ObjectSpec(n, "distractor", (0.015, 0.015, 0.015), True) for n in self.distractor_names
+        ]
+        assert len(tokens) <= MAX_OBJECTS
+        self._tokens = tokens
+        self._token_body = np.array([bid(o.body) for o in tokens], np.int32)
+        self._free_qadr = {o.body: mj.jnt_qposadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
+        self._free_dadr = {o.body: mj.jnt_dofadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
+        self._body_id = {o.body: bid(o.body) for o in tokens}
+        self._mocap_id = {o.body: int(mj.body_mocapid[bid(o.body)]) for o in tokens if not o.free}
+        assert all(i >= 0 for i in self._mocap_id.values()), "static fixtures must be mocap bodies"
+        sizes = np.zeros((MAX_OBJECTS, 3), np.float32)
+        types = np.zeros((MAX_OBJECTS,), np.int32)
+        for i, o in enumerate(tokens):
+            sizes[i] = o.size
+            types[i] = OBJECT_TYPES[o.kind]
+        self._sizes, self._types = sizes, types
+        self._mask = np.arange(MAX_OBJECTS) < len(tokens)
+        # bodies and geoms whose mass / friction the randomized setting scales
+        free_bodies = [bid(o.body) for o in tokens if o.free]
+        self._rand_bodies = np.array(free_bodies, np.int32)
+        self._rand_geoms = np.array([g for g in range(mj.ngeom) if mj.geom_bodyid[g] in free_bodies], np.int32)
+        self._kf_times = np.asarray(self.kf_times, np.int32)
+        self._act_low, self._act_high = jnp.asarray(ACTION_LOW), jnp.asarray(ACTION_HIGH)
+        self._setup()
+
+    # ----------------------------------------------------------------- subclass hooks
+    def _setup(self) -> None:
+        """Task-specific ids (called at the end of __init__)."""
+
+    def _sample_instance(self, key: jax.Array) -> dict:
+        """Returns {"free": {body: (x, y, z, yaw)}, "static": {body: (x, y, yaw)}}."""
+        raise NotImplementedError
+
+    def _keyframes(self, step, proprio, objects, mode) -> jax.Array:
+        """(n_kf, 5) keyframes at `kf_times` from an observation (noisy or true)."""
+        raise NotImplementedError
+
+    def _success(self, data: mjx.Data, info: dict) -> jax.Array:
+        raise NotImplementedError
+
+    def _init_task_info(self, data: mjx.Data) -> dict:
+        return {}
+
+    def _update_task_info(self, data: mjx.Data, info: dict) -> dict:
+        return {}
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def episode_length(self) -> int:
+        return self.config.episode_length
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_DIM
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    @property
+    def observation_size(self) -> dict:
+        obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
+        return {k: v.shape for k, v in obs.items()}
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def randomizes_physics(self) -> bool:
+        return tuple(self.config.mass_scale) != (1.0, 1.0) or tuple(self.config.friction_scale) != (1.0, 1.0)
+
+    def _model(self, info: dict) -> mjx.Model:
+        """The model of this env: per-env mass / friction when the setting randomises them."""
+        if not self.randomizes_physics:
+            return self._mjx_model
+        return self._mjx_model.replace(
+            body_mass=info["body_mass"], body_inertia=info["body_inertia"], geom_friction=info["geom_friction"]
+        )
+
+    def tcp(self, data: mjx.Data) -> jax.Array:
+        return data.site_xpos[self._tcp_site]
+
+    def _object_poses(self, data: mjx.Data):
+        pos = data.xpos[self._token_body]
+        yaw = quat_yaw(data.xquat[self._token_body])
+        return pos, yaw
+
+    def _get_obs(self, data: mjx.Data, info: dict, key: jax.Array | None) -> dict:
+        cfg = self.config
+        tcp = self.tcp(data)
+        yaw = data.qpos[self._robot_qadr[3]]
+        finger = jnp.mean(data.qpos[self._finger_qadr]) / FINGER_TRAVEL
+        t = info["step"].astype(jnp.float32) / cfg.episode_length
+        proprio = jnp.concatenate(
+            [tcp, jnp.stack([jnp.sin(yaw), jnp.cos(yaw), finger]), info["last_action"], t[None]]
+        )
+        pos, oyaw = self._object_poses(data)
+        if key is not None:
+            d = jnp.linalg.norm(pos - tcp, axis=-1)
+            occ = (d < cfg.occlusion_radius).astype(jnp.float32)
+            s_pos = cfg.obs_pos_sigma0 + cfg.obs_pos_slope * d + cfg.occlusion_pos_sigma * occ
+            s_yaw = cfg.obs_yaw_sigma0 + cfg.obs_yaw_slope * d + cfg.occlusion_yaw_sigma * occ
+            k1, k2 = jax.random.split(key)
+            scale = jnp.array([1.0, 1.0, cfg.obs_z_scale])
+            pos = pos + jax.random.normal(k1, pos.shape) * s_pos[:, None] * scale
+            oyaw = oyaw + jax.random.normal(k2, oyaw.shape) * s_yaw
+        n = len(self._tokens)
+        tok = jnp.concatenate([pos, jnp.sin(oyaw)[:, None], jnp.cos(oyaw)[:, None], self._sizes[:n]], -1)
+        tok = jnp.zeros((MAX_OBJECTS, OBJECT_DIM)).at[:n].set(tok)
+        tok = jnp.where(self._mask[:, None], tok, 0.0)
+        return {
+            "proprio": proprio.astype(jnp.float32),
+            "objects": tok.astype(jnp.float32),
+            "object_type": jnp.asarray(self._types),
+            "object_mask": jnp.asarray(self._mask),
+            "task_id": jnp.asarray(self.task_id, jnp.int32),
+        }
+
+    def true_obs(self, state: State) -> dict:
+        """The observation without noise (what the closed-loop expert reads)."""
+        return self._get_obs(state.data, state.info, None)
+
+    # ----------------------------------------------------------------- API
+    def reset(self, key: jax.Array) -> State:
+        cfg = self.config
+        m = self._mjx_model
+        k_inst, k_mode, k_home, k_mass, k_fric, k_dist, k_db, k_obs, k_rng, k_bias = jax.random.split(key, 10)
+        inst = self._sample_instance(k_inst)
+        mode = jax.random.bernoulli(k_mode).astype(jnp.int32)
+
+        mocap_pos, mocap_quat = self._data0.mocap_pos, self._data0.mocap_quat
+        for name, (x, y, yaw) in inst["static"].items():
+            i = self._mocap_id[name]
+            mocap_pos = mocap_pos.at[i, 0:2].set(jnp.stack([x, y]))
+            mocap_quat = mocap_quat.at[i].set(yaw_quat(yaw))
+
+        qpos = self._data0.qpos
+        home = jnp.asarray(self.home) + cfg.home_jitter * jax.random.uniform(k_home, (3,), minval=-1, maxval=1)
+        qpos = qpos.at[self._robot_qadr[:3]].set(home)
+        free = dict(inst["free"])
+        if self.distractor_names:
+            free.update(self._sample_distractors(k_dist, inst))
+        for name, (x, y, z, yaw) in free.items():
+            a = self._free_qadr[name]
+            qpos = qpos.at[a : a + 3].set(jnp.stack([x, y, z]))
+            qpos = qpos.at[a + 3 : a + 7].set(yaw_quat(yaw))
+
+        nb = len(self._rand_bodies)
+        mass_s = jax.random.uniform(k_mass, (nb,), minval=cfg.mass_scale[0], maxval=cfg.mass_scale[1])
+        fric_s = jax.random.uniform(k_fric, (), minval=cfg.friction_scale[0], maxval=cfg.friction_scale[1])
+        body_mass = m.body_mass.at[self._rand_bodies].multiply(mass_s)
+        body_inertia = m.body_inertia.at[self._rand_bodies].multiply(mass_s[:, None])
+        geom_friction = m.geom_friction.at[self._rand_geoms, 0].multiply(fric_s)
+
+        kd1, kd2, kd3, kd4 = jax.random.split(k_db, 4)
+        disturb_on = jax.random.bernoulli(kd1, cfg.disturb_prob)
+        disturb_step = jnp.where(
+            disturb_on, jax.random.randint(kd2, (), cfg.disturb_start, max(cfg.disturb_end, cfg.disturb_start + 1)), -1
+        )
+        ang = jax.random.uniform(kd3, (), maxval=2 * jnp.pi)
+        speed = jax.random.uniform(kd4, (), minval=cfg.disturb_speed[0], maxval=cfg.disturb_speed[1])
+        disturb_vel = speed * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+
+        ctrl = jnp.zeros(self.mj_model.nu).at[0:3].set(home)
+        last_action = jnp.concatenate([home, jnp.zeros(2)])
+        info = {
+            "rng": k_rng,
+            "step": jnp.asarray(0, jnp.int32),
+            "mode": mode,
+            "last_action": last_action,
+            "action_bias": cfg.action_bias * jax.random.normal(k_bias, (3,)),
+            "disturb_step": disturb_step.astype(jnp.int32),
+            "disturb_vel": disturb_vel,
+        }
+        if self.randomizes_physics:
+            info.update(body_mass=body_mass, body_inertia=body_inertia, geom_friction=geom_friction)
+        data = self._data0.replace(
+            qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel), ctrl=ctrl, mocap_pos=mocap_pos, mocap_quat=mocap_quat
+        )
+        data = mjx.kinematics(self._model(info), data)
+        info.update(self._init_task_info(data))
+        obs = self._get_obs(data, info, k_obs)
+        metrics = {"success": jnp.zeros(()), "steps": jnp.zeros(())}
+        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def _sample_distractors(self, key, inst) -> dict:
+        """Distractor cubes on the far side of the table, away from the task's objects."""
+        out = {}
+        keys = jax.random.split(key, len(self.distractor_names))
+        for i, (name, k) in enumerate(zip(self.distractor_names, keys)):
+            ka, kb, kc = jax.random.split(k, 3)
+            x = jax.random.uniform(ka, (), minval=-0.25, maxval=0.25)
+            side = 1.0 if i == 0 else -1.0
+            y = side * jax.random.uniform(kb, (), minval=0.2, maxval=0.3)
+            out[name] = (x, y, jnp.asarray(0.015), jax.random.uniform(kc, (), maxval=jnp.pi))
+        return out
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        info = state.info
+        rng, k_obs, k_act = jax.random.split(info["rng"], 3)
+        a = jnp.clip(action.astype(jnp.float32), self._act_low, self._act_high)
+        xyz = a[0:3] + info["action_bias"] + cfg.action_noise * jax.random.normal(k_act, (3,))
+        f = a[4] * FINGER_TRAVEL
+        ctrl = jnp.concatenate([xyz, a[3:4], jnp.stack([f, f])])
+        data = state.data.replace(ctrl=ctrl)
+        if self.main_object and cfg.disturb_prob > 0:
+            da = self._free_dadr[self.main_object]
+            kick = jnp.where(info["step"] == info["disturb_step"], 1.0, 0.0) * info["disturb_vel"]
+            data = data.replace(qvel=data.qvel.at[da : da + 2].add(kick))
+        model = self._model(info)
+        data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(model, d), data)
+        step = info["step"] + 1
+        info = {**info, "rng": rng, "step": step, "last_action": a}
+        info = {**info, **self._update_task_info(data, info)}
+        success = jnp.maximum(state.metrics["success"], self._success(data, info).astype(jnp.float32))
+        done = jnp.maximum(success, (step >= cfg.episode_length).astype(jnp.float32))
+        obs = self._get_obs(data, info, k_obs)
+        metrics = {"success": success, "steps": step.astype(jnp.float32)}
+        new = State(data, obs, success, done, metrics, info)
+        # after done the state is frozen: chunk executors can mask by simply stepping on
+        return jax.tree.map(lambda old, nw: jnp.where(state.done > 0, old, nw), state, new)
+
+    # ----------------------------------------------------------------- experts
+    def expert_chunk(self, obs: dict, step: jax.Array, key: jax.Array, horizon: int, mode=None) -> jax.Array:
+        """Plans `horizon` absolute targets from an observation (noisy or true) and the step.
+
+        Without `mode` the expert picks one at random from `key` (a multi-modal policy: two
+        calls may choose different approach modes).
+        """
+        if mode is None:
+            mode = jax.random.bernoulli(key).astype(jnp.int32)
+        proprio, objects = obs["proprio"], obs["objects"]
+        kf = self._keyframes(step, proprio, objects, mode)
+        chunk = plan_keyframes(step, self._kf_times, kf, proprio[6:11], horizon)
+        return jnp.clip(chunk, self._act_low, self._act_high)
+
+    def expert_chunk_from_state(self, state: State, key: jax.Array, horizon: int, noisy: bool = True) -> jax.Array:
+        """Expert chunk from the state's (noisy) observation and the instance's mode."""
+        obs = state.obs if noisy else self.true_obs(state)
+        return self.expert_chunk(obs, state.info["step"], key, horizon, mode=state.info["mode"])
+
+    def expert_action(self, state: State) -> jax.Array:
+        """Closed-loop expert: one action from the true state (used by scripts/expert_success.py)."""
+        return self.expert_chunk_from_state(state, jax.random.PRNGKey(0), 1, noisy=False)[0]
+
+
+# ------------------------------------------------------------------ shared helpers for tasks
+def obj_xy(objects, i):
+    return objects[i, 0:2]
+
+
+def obj_yaw(objects, i):
+    return jnp.arctan2(objects[i, 3], objects[i, 4])
+
+
+def square_yaw(yaw):
+    """A square object's yaw folded into [-pi/4, pi/4)."""
+    return jnp.mod(yaw + jnp.pi / 4, jnp.pi / 2) - jnp.pi / 4
+
+
+def nearest_equivalent(yaw, ref, period):
+    """yaw + k * period closest to ref."""
+    return yaw + period * jnp.round((ref - yaw) / period)
+
+
+def kf(xy, z, yaw, finger):
+    return jnp.concatenate([xy, jnp.stack([jnp.asarray(z, jnp.float32), yaw, jnp.asarray(finger, jnp.float32)])])
+
+
+def rot2(yaw, v):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
