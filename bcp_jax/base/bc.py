@@ -138,7 +138,7 @@ def make_train_chunk(model: BaseModel, optimizer: optax.GradientTransformation, 
         (loss, aux), grads = jax.value_and_grad(model.loss_fn, has_aux=True)(state.net_params, stats, batch, k_loss)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.net_params)
         params = optax.apply_updates(state.net_params, updates)
-        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), **aux}
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
         return TrainState(params, opt_state, state.step + 1, key), metrics
 
     @jax.jit

@@ -120,3 +120,41 @@ def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None
 
 def manifest_stats(man: dict) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, np.float32) for k, v in man.get("stats", {}).items()}
+
+
+def vmappable(policy: BasePolicy):
+    """Per-example view of a batched base policy that can sit under ``jax.vmap``.
+
+    Returns ``fn(obs, key) -> {"actions": (H, d_a), "velocity": (H, d_u), "tokens": (N, d_v)}`` on
+    one unbatched observation. A deserialized ``jax.export`` function cannot be vmapped, so
+    ``fn`` carries a ``jax.custom_batching.custom_vmap`` rule: under ``vmap`` (nested vmaps too,
+    e.g. groups x envs) it makes one batched call of ``policy.apply`` on the flattened batch.
+    Under ``vmap`` with per-example keys, the first key of the batch draws the noise of the whole
+    batched call (each example still gets its own noise: its own rows of one draw).
+    """
+    shapes = {k: tuple(s) for k, (s, _) in policy.spec.obs_shapes.items()}
+
+    @jax.custom_batching.custom_vmap
+    def batched_call(obs, key_data):
+        """obs with leading dims L (any number >= 1) -> outputs with the same leading dims."""
+        first = next(iter(shapes))
+        lead = obs[first].shape[: obs[first].ndim - len(shapes[first])]
+        flat = {k: v.reshape((-1,) + shapes[k]) for k, v in obs.items()}
+        out = policy.apply(policy.params, flat, jax.random.wrap_key_data(key_data))
+        return {k: v.reshape(tuple(lead) + v.shape[1:]) for k, v in out.items()}
+
+    @batched_call.def_vmap
+    def _rule(axis_size, in_batched, obs, key_data):
+        obs_b, key_b = in_batched
+        obs = {k: (v if obs_b[k] else jnp.broadcast_to(v, (axis_size,) + v.shape)) for k, v in obs.items()}
+        if key_b:
+            key_data = key_data[0]
+        out = batched_call(obs, key_data)
+        return out, {k: True for k in out}
+
+    def fn(obs, key):
+        obs = {k: obs[k][None] for k in shapes}
+        out = batched_call(obs, jax.random.key_data(as_typed_key(key)))
+        return {k: v[0] for k, v in out.items()}
+
+    return fn

@@ -1,0 +1,159 @@
+"""Quality report of the base policies: success rate per task with a fixed horizon, and the phase
+sweep (DESIGN.md section 2) of the learned flow policy.
+
+For every policy x task x setting: episodes with fixed execution horizon E (default 50) through
+envs_mjx.chunking.execute_chunks (one base-policy call per chunk), success rate with a 95 % Wilson
+interval. Phase sweep: first chunk executes phi actions, later chunks E; Original = SR at phi=E,
+Upper / Lower = best / worst over phi, Gap = Upper - Lower (with envs_mjx.evaluation's paired
+bootstrap and held-out gap intervals).
+
+  python scripts/base_quality.py                                    # shipped flow + act, all tasks
+  python scripts/base_quality.py --policies runs/base/flow/export --episodes 200 --phase-episodes 200
+  python scripts/base_quality.py --settings clean --phases 10 20 30 40 50 --tasks hang_ring
+
+Writes <out>/base_quality.json and <out>/base_quality.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def make_policy_rollout(env, policy, horizon: int):
+    """jit(vmap) of ``(key, phase) -> (success, calls, executed_steps)`` with the base policy."""
+    from bcp_jax.base.export import vmappable
+    from envs_mjx.chunking import execute_chunks, max_decisions_for, phase_horizon_fn
+
+    plan_one = vmappable(policy)
+    H = policy.spec.horizon
+    max_dec = max_decisions_for(env.episode_length, horizon)
+
+    def rollout(key, phase):
+        k_reset, k_run = jax.random.split(key)
+        state = env.reset(k_reset)
+
+        def plan(s, k):
+            return plan_one(s.obs, k)["actions"]
+
+        r = execute_chunks(env.step, plan, phase_horizon_fn(phase, horizon), state, k_run, H, max_dec)
+        return r.success, r.calls, r.executed_steps
+
+    return jax.jit(jax.vmap(rollout))
+
+
+def run_episodes(fn, keys, phases, batch):
+    out = []
+    for i in range(0, len(keys), batch):
+        k, p = keys[i:i + batch], phases[i:i + batch]
+        pad = batch - len(k)
+        if pad:
+            k = np.concatenate([k, np.repeat(k[-1:], pad, 0)])
+            p = np.concatenate([p, np.repeat(p[-1:], pad, 0)])
+        res = fn(jnp.asarray(k), jnp.asarray(p, jnp.int32))
+        out.append([np.asarray(r)[: batch - pad] for r in res])
+    return [np.concatenate([o[j] for o in out]) for j in range(3)]
+
+
+def main(argv=None) -> int:
+    import envs_mjx
+    from bcp_jax.base.export import load_policy
+    from envs_mjx.evaluation import gap_statistics, instance_keys, wilson
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policies", nargs="+", default=["flow", "act"], help="shipped names or export dirs")
+    ap.add_argument("--tasks", nargs="+", default=None, help="default: every task")
+    ap.add_argument("--settings", nargs="+", default=["clean", "randomized"])
+    ap.add_argument("--episodes", type=int, default=100, help="episodes per policy x task x setting")
+    ap.add_argument("--horizon", type=int, default=50, help="fixed execution horizon E")
+    ap.add_argument("--batch", type=int, default=50, help="episodes per compiled batch")
+    ap.add_argument("--phase-policy", default="flow", help="policy of the phase sweep ('' = no sweep)")
+    ap.add_argument("--phase-setting", default="clean")
+    ap.add_argument("--phases", type=int, nargs="+", default=[5, 10, 15, 20, 25, 30, 35, 40, 45, 50])
+    ap.add_argument("--phase-episodes", type=int, default=100, help="instances per phase (paired across phases)")
+    ap.add_argument("--seed", type=int, default=1234, help="instance seed (demos use other keys)")
+    ap.add_argument("--out", default="runs/base_quality")
+    args = ap.parse_args(argv)
+
+    tasks = args.tasks or list(envs_mjx.list_tasks())
+    os.makedirs(args.out, exist_ok=True)
+    expect = {"horizon": 50, "action_dim": envs_mjx.ACTION_DIM, "obs_shapes": envs_mjx.OBS_SPEC}
+    policies = {p: load_policy(p, expect=expect) for p in args.policies}
+    results = {"args": vars(args), "device": str(jax.devices()[0]), "quality": [], "phase_sweep": []}
+    lines = [f"| policy | task | setting | SR (E={args.horizon}) | 95% CI | calls | steps |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+
+    def save():
+        with open(os.path.join(args.out, "base_quality.json"), "w") as f:
+            json.dump(results, f, indent=2)
+        with open(os.path.join(args.out, "base_quality.md"), "w") as f:
+            f.write("\n".join(lines) + "\n")
+
+    for task in tasks:
+        for setting in args.settings:
+            env = envs_mjx.make(task, setting)
+            for name, policy in policies.items():
+                t0 = time.time()
+                fn = make_policy_rollout(env, policy, args.horizon)
+                keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
+                succ, calls, steps = run_episodes(fn, keys, np.full(args.episodes, args.horizon), args.batch)
+                lo, hi = wilson(succ.sum(), len(succ))
+                row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),
+                       "ci95": [lo, hi], "episodes": int(len(succ)), "calls": float(calls.mean()),
+                       "steps": float(steps.mean()), "seconds": time.time() - t0}
+                results["quality"].append(row)
+                lines.append(f"| {name} | {task} | {setting} | {row['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+                             f"{row['calls']:.1f} | {row['steps']:.0f} |")
+                print(lines[-1], f"({row['seconds']:.0f}s)", flush=True)
+                save()
+                if name == args.phase_policy and setting == args.phase_setting and args.phases:
+                    t0 = time.time()
+                    n = args.phase_episodes
+                    keys = instance_keys(args.seed + 1, n)
+                    ph = np.asarray(args.phases)
+                    s, _, _ = run_episodes(fn, np.tile(keys, (len(ph), 1)), np.repeat(ph, n), args.batch)
+                    s = s.reshape(len(ph), n)
+                    sr = s.mean(1)
+                    g = gap_statistics(s)
+                    i_orig = int(np.where(ph == args.horizon)[0][0]) if args.horizon in ph else None
+                    row = {"policy": name, "task": task, "setting": setting, "phases": ph.tolist(),
+                           "sr": sr.tolist(), "original": float(sr[i_orig]) if i_orig is not None else None,
+                           "upper": float(sr.max()), "lower": float(sr.min()), "gap": float(sr.max() - sr.min()),
+                           "best_phase": int(ph[np.argmax(sr)]), "worst_phase": int(ph[np.argmin(sr)]),
+                           "gap_stats": {k: (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist())
+                                         for k, v in g.items()}, "episodes": n, "seconds": time.time() - t0}
+                    results["phase_sweep"].append(row)
+                    print(f"phase sweep {name} {task} {setting}: orig {row['original']} upper {row['upper']:.2f} "
+                          f"lower {row['lower']:.2f} gap {row['gap']:.2f} ({row['seconds']:.0f}s) "
+                          f"SR by phase {dict(zip(ph.tolist(), np.round(sr, 2).tolist()))}", flush=True)
+                    save()
+
+    if results["phase_sweep"]:
+        lines += ["", f"Phase sweep ({args.phase_policy}, {args.phase_setting}, E={args.horizon}, "
+                  f"{args.phase_episodes} paired instances per phase):", "",
+                  "| task | Original | Upper | Lower | Gap | held-out gap [95% CI] | best / worst phase |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in results["phase_sweep"]:
+            gs = r["gap_stats"]
+            ho = gs.get("held_out_gap")
+            ho_ci = gs.get("held_out_lo"), gs.get("held_out_hi")
+            ho_txt = f"{ho:.2f} [{ho_ci[0]:.2f}, {ho_ci[1]:.2f}]" if ho is not None and None not in ho_ci else str(ho)
+            lines.append(f"| {r['task']} | {r['original']} | {r['upper']:.2f} | {r['lower']:.2f} | {r['gap']:.2f} | "
+                         f"{ho_txt} | {r['best_phase']} / {r['worst_phase']} |")
+        gaps = [r["gap"] for r in results["phase_sweep"]]
+        lines.append(f"\nmean gap over tasks: {np.mean(gaps):.3f}")
+    save()
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

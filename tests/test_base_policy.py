@@ -1,0 +1,214 @@
+"""Base policies: BC loss falls, output shapes, determinism, export round trip, manifest checks,
+demo format, checkpoint resume, and (if envs_mjx is there) a tiny real demo collection.
+
+Tiny nets and synthetic observations shaped as in docs/INTERFACES.md; compiled things are shared
+through session-scoped fixtures.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bcp_jax.base import demos as demos_lib
+from bcp_jax.base.config import BaseTrainConfig, DemoConfig, ModelConfig, OptimConfig
+from bcp_jax.base.export import load_policy
+from bcp_jax.base.protocol import PolicySpec, check_spec_matches, validate_policy
+from bcp_jax.base.trainer import export_trained, train_base
+
+H, D_A, P, K, D_O = 50, 5, 12, 4, 8
+TASKS = ("task_a", "task_b")
+
+
+def synthetic_task(rng, task_id, m):
+    """Observations shaped like envs_mjx's; chunks = straight lines from the gripper to object 0."""
+    proprio = rng.normal(0, 0.1, (m, P)).astype(np.float32)
+    objects = rng.normal(0, 0.1, (m, K, D_O)).astype(np.float32)
+    mask = np.zeros((m, K), bool)
+    mask[:, : 2 + task_id] = True
+    objects[~mask] = 0.0
+    otype = np.where(mask, np.arange(1, K + 1)[None], 0).astype(np.int32)
+    s = np.linspace(0, 1, H, dtype=np.float32)[None, :, None]
+    start = np.concatenate([proprio[:, :3], np.zeros((m, 1), np.float32), np.zeros((m, 1), np.float32)], -1)
+    goal = np.concatenate([objects[:, 0, :3], np.zeros((m, 1), np.float32), np.full((m, 1), task_id, np.float32)], -1)
+    actions = (start[:, None] * (1 - s) + goal[:, None] * s).astype(np.float32)
+    obs = {"proprio": proprio, "objects": objects, "object_type": otype, "object_mask": mask,
+           "task_id": np.full((m,), task_id, np.int32)}
+    return {"obs": obs, "actions": actions, "episode": np.arange(m, dtype=np.int32) // 20,
+            "step": np.arange(m, dtype=np.int32) % 20, "expert_success_rate": 1.0, "num_episodes": m // 20,
+            "task_id": task_id}
+
+
+@pytest.fixture(scope="session")
+def demo_dir(tmp_path_factory):
+    d = str(tmp_path_factory.mktemp("demos"))
+    rng = np.random.default_rng(0)
+    man = {"format": demos_lib.FORMAT, "horizon": H, "action_dim": D_A, "setting": "clean", "tasks": {},
+           "config": {}, "versions": demos_lib.versions()}
+    for i, t in enumerate(TASKS):
+        data = synthetic_task(rng, i, 192)
+        man["tasks"][t] = demos_lib.save_task_demos(d, t, data)
+        man["obs_shapes"] = {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()}
+    demos_lib.atomic_write_json(os.path.join(d, demos_lib.MANIFEST), man)
+    return d
+
+
+@pytest.fixture(scope="session")
+def demos(demo_dir):
+    return demos_lib.load_demos(demo_dir, TASKS, horizon=H)
+
+
+def tiny_cfg(kind, out_dir, steps=240):
+    return BaseTrainConfig(
+        model=ModelConfig(kind=kind, horizon=H, width=32, heads=2, encoder_layers=1, decoder_layers=1),
+        demos=DemoConfig(tasks=TASKS),
+        optim=OptimConfig(lr=2e-3, warmup_steps=20, batch_size=32, steps=steps),
+        out_dir=out_dir, log_every=40, checkpoint_every=120, max_to_keep=2).validate()
+
+
+@pytest.fixture(scope="session")
+def trained(demos, tmp_path_factory):
+    out = {}
+    for kind in ("flow", "act"):
+        cfg = tiny_cfg(kind, str(tmp_path_factory.mktemp(f"run_{kind}")))
+        out[kind] = (cfg, train_base(cfg, demos))
+    return out
+
+
+@pytest.fixture(scope="session")
+def exported(trained, demos, tmp_path_factory):
+    out = {}
+    for kind, (cfg, result) in trained.items():
+        d = str(tmp_path_factory.mktemp(f"export_{kind}"))
+        export_trained(cfg, result, demos, d)
+        out[kind] = d
+    return out
+
+
+def obs_batch(demos, idx):
+    return {k: jnp.asarray(v[idx]) for k, v in demos.obs.items()}
+
+
+@pytest.mark.parametrize("kind", ["flow", "act"])
+def test_bc_loss_falls(trained, kind):
+    _, result = trained[kind]
+    losses = [h["loss"] for h in result.history]
+    assert len(losses) == 6 and all(np.isfinite(losses))
+    assert losses[-1] < 0.6 * losses[0], losses
+
+
+@pytest.mark.parametrize("kind", ["flow", "act"])
+def test_output_shapes_and_protocol(trained, demos, kind):
+    _, result = trained[kind]
+    spec = result.spec
+    assert spec.output_shapes() == {"actions": (H, D_A), "velocity": (H, D_A), "tokens": (K + 2, 32)}
+    validate_policy(result.model.policy_fn, result.params, spec)
+    out = jax.jit(result.model.policy_fn)(result.params, obs_batch(demos, np.arange(3)), jax.random.key(0))
+    assert out["actions"].shape == (3, H, D_A) and out["velocity"].shape == (3, H, D_A)
+    assert out["tokens"].shape == (3, K + 2, 32)
+    # padded object tokens are zero (task_a has 2 real objects of 4)
+    np.testing.assert_array_equal(np.asarray(out["tokens"][:, 3:5]), 0.0)
+    if kind == "act":
+        np.testing.assert_array_equal(np.asarray(out["velocity"]), 0.0)
+    else:
+        assert float(jnp.abs(out["velocity"]).max()) > 0
+
+
+def test_same_key_same_output(trained, demos):
+    _, result = trained["flow"]
+    f = jax.jit(result.model.policy_fn)
+    obs = obs_batch(demos, np.arange(4))
+    a = f(result.params, obs, jax.random.key(7))
+    b = f(result.params, obs, jax.random.key(7))
+    c = f(result.params, obs, jax.random.key(8))
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    assert not np.allclose(np.asarray(a["actions"]), np.asarray(c["actions"]))
+
+
+@pytest.mark.parametrize("kind", ["flow", "act"])
+def test_export_round_trip(trained, exported, demos, kind):
+    _, result = trained[kind]
+    policy = load_policy(exported[kind], expect={"horizon": H, "action_dim": D_A, "tasks": list(TASKS)})
+    assert policy.spec == result.spec
+    key = jax.random.key(3)
+    for idx in (np.arange(3), np.arange(100, 105)):  # two batch sizes: the batch dim is symbolic
+        obs = obs_batch(demos, idx)
+        ref = jax.jit(result.model.policy_fn)(result.params, obs, key)
+        got = jax.jit(policy.apply)(policy.params, obs, key)
+        for k in ref:
+            np.testing.assert_allclose(np.asarray(got[k]), np.asarray(ref[k]), rtol=1e-5, atol=1e-5)
+    man = json.load(open(os.path.join(exported[kind], "manifest.json")))
+    assert man["platforms"] == ["cpu", "cuda"] and man["spec"]["kind"] == kind
+
+
+def test_loaded_artifact_refuses_mismatch(exported):
+    with pytest.raises(ValueError, match=r"horizon: .* has 50, expected 10"):
+        load_policy(exported["flow"], expect={"horizon": 10})
+    other_task = {"proprio": jax.ShapeDtypeStruct((P + 1,), jnp.float32),
+                  "objects": jax.ShapeDtypeStruct((K, D_O), jnp.float32)}
+    with pytest.raises(ValueError, match=r"obs_shapes\['proprio'\].*\[12\].*expected.*\[13\]"):
+        load_policy(exported["flow"], expect={"obs_shapes": other_task})
+    with pytest.raises(ValueError, match="missing \\['lift_cube'\\]"):
+        load_policy(exported["act"], expect={"tasks": ["lift_cube"]})
+    policy = load_policy(exported["flow"])
+    bad_obs = {k: jnp.zeros((2,) + tuple(s), d) for k, (s, d) in policy.spec.obs_shapes.items()}
+    bad_obs["objects"] = jnp.zeros((2, K + 1, D_O), jnp.float32)
+    with pytest.raises(ValueError, match=r"observation\['objects'\] has shape \(2, 5, 8\), expected"):
+        policy.apply({}, bad_obs, jax.random.key(0))
+
+
+def test_user_policy_protocol_check():
+    spec = PolicySpec(horizon=H, action_dim=D_A, velocity_dim=D_A, num_tokens=3, token_dim=8,
+                      obs_shapes={"proprio": ((P,), "float32")})
+
+    def good(params, obs, key):
+        b = obs["proprio"].shape[0]
+        return {"actions": jnp.zeros((b, H, D_A)), "velocity": jnp.zeros((b, H, D_A)), "tokens": jnp.zeros((b, 3, 8))}
+
+    def bad(params, obs, key):
+        out = good(params, obs, key)
+        return {**out, "actions": out["actions"][:, :10]}
+
+    validate_policy(good, {}, spec)
+    with pytest.raises(ValueError, match=r"'actions' has shape \(2, 10, 5\), expected"):
+        validate_policy(bad, {}, spec)
+    with pytest.raises(ValueError, match="token_dim: policy has 8, expected 16"):
+        check_spec_matches(spec, {"token_dim": 16})
+
+
+def test_demo_format(demo_dir, demos):
+    assert demos.actions.shape == (384, H, D_A) and demos.obs["objects"].shape == (384, K, D_O)
+    with np.load(os.path.join(demo_dir, "task_a.npz"), allow_pickle=False) as z:
+        assert sorted(z.files) == sorted(["actions", "episode", "step"] + [f"obs.{k}" for k in demos.obs])
+    with pytest.raises(ValueError, match="horizon 50, expected 10"):
+        demos_lib.load_demos(demo_dir, TASKS, horizon=10)
+    with pytest.raises(ValueError, match="expected also \\['nope'\\]"):
+        demos_lib.load_demos(demo_dir, ["nope"])
+
+
+def test_checkpoint_resume(trained, demos):
+    cfg, result = trained["act"]
+    longer = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, steps=280))
+    resumed = train_base(longer, demos)
+    steps = [h["step"] for h in resumed.history]
+    assert steps[:6] == [h["step"] for h in result.history] and steps[-1] == 280
+
+
+def test_collect_real_demos(tmp_path):
+    envs_mjx = pytest.importorskip("envs_mjx")
+    if not hasattr(envs_mjx, "make") or not envs_mjx.list_tasks():
+        pytest.skip("envs_mjx has no tasks yet")
+    task = envs_mjx.list_tasks()[0]
+    cfg = DemoConfig(tasks=(task,), episodes_per_task=2, batch_envs=2, record_every=25, replan_every=10,
+                     only_success=False, dir=str(tmp_path))
+    man = demos_lib.collect_demos(cfg, horizon=H)
+    d = demos_lib.load_demos(str(tmp_path), [task], horizon=H)
+    n = man["tasks"][task]["num_pairs"]
+    assert n == d.actions.shape[0] and n >= 2 and d.actions.shape[1:] == (H, D_A)
+    assert np.all(np.isfinite(d.actions)) and np.all(d.obs["task_id"] == envs_mjx.list_tasks().index(task))
