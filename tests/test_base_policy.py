@@ -63,12 +63,12 @@ def demos(demo_dir):
     return demos_lib.load_demos(demo_dir, TASKS, horizon=H)
 
 
-def tiny_cfg(kind, out_dir, steps=240):
+def tiny_cfg(kind, out_dir, steps=160):
     return BaseTrainConfig(
         model=ModelConfig(kind=kind, horizon=H, width=32, heads=2, encoder_layers=1, decoder_layers=1),
         demos=DemoConfig(tasks=TASKS),
         optim=OptimConfig(lr=2e-3, warmup_steps=20, batch_size=32, steps=steps),
-        out_dir=out_dir, log_every=40, checkpoint_every=120, max_to_keep=2).validate()
+        out_dir=out_dir, log_every=40, checkpoint_every=80, max_to_keep=2).validate()
 
 
 @pytest.fixture(scope="session")
@@ -90,6 +90,11 @@ def exported(trained, demos, tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def jitted(trained):
+    return {kind: jax.jit(result.model.policy_fn) for kind, (_, result) in trained.items()}
+
+
 def obs_batch(demos, idx):
     return {k: jnp.asarray(v[idx]) for k, v in demos.obs.items()}
 
@@ -98,17 +103,17 @@ def obs_batch(demos, idx):
 def test_bc_loss_falls(trained, kind):
     _, result = trained[kind]
     losses = [h["loss"] for h in result.history]
-    assert len(losses) == 6 and all(np.isfinite(losses))
+    assert len(losses) == 4 and all(np.isfinite(losses))
     assert losses[-1] < 0.6 * losses[0], losses
 
 
 @pytest.mark.parametrize("kind", ["flow", "act"])
-def test_output_shapes_and_protocol(trained, demos, kind):
+def test_output_shapes_and_protocol(trained, jitted, demos, kind):
     _, result = trained[kind]
     spec = result.spec
     assert spec.output_shapes() == {"actions": (H, D_A), "velocity": (H, D_A), "tokens": (K + 2, 32)}
     validate_policy(result.model.policy_fn, result.params, spec)
-    out = jax.jit(result.model.policy_fn)(result.params, obs_batch(demos, np.arange(3)), jax.random.key(0))
+    out = jitted[kind](result.params, obs_batch(demos, np.arange(3)), jax.random.key(0))
     assert out["actions"].shape == (3, H, D_A) and out["velocity"].shape == (3, H, D_A)
     assert out["tokens"].shape == (3, K + 2, 32)
     # padded object tokens are zero (task_a has 2 real objects of 4)
@@ -119,10 +124,10 @@ def test_output_shapes_and_protocol(trained, demos, kind):
         assert float(jnp.abs(out["velocity"]).max()) > 0
 
 
-def test_same_key_same_output(trained, demos):
+def test_same_key_same_output(trained, jitted, demos):
     _, result = trained["flow"]
-    f = jax.jit(result.model.policy_fn)
-    obs = obs_batch(demos, np.arange(4))
+    f = jitted["flow"]
+    obs = obs_batch(demos, np.arange(3))
     a = f(result.params, obs, jax.random.key(7))
     b = f(result.params, obs, jax.random.key(7))
     c = f(result.params, obs, jax.random.key(8))
@@ -132,14 +137,14 @@ def test_same_key_same_output(trained, demos):
 
 
 @pytest.mark.parametrize("kind", ["flow", "act"])
-def test_export_round_trip(trained, exported, demos, kind):
+def test_export_round_trip(trained, jitted, exported, demos, kind):
     _, result = trained[kind]
     policy = load_policy(exported[kind], expect={"horizon": H, "action_dim": D_A, "tasks": list(TASKS)})
     assert policy.spec == result.spec
     key = jax.random.key(3)
-    for idx in (np.arange(3), np.arange(100, 105)):  # two batch sizes: the batch dim is symbolic
+    for idx in (np.arange(3), np.arange(200, 205)):  # two batch sizes: the batch dim is symbolic
         obs = obs_batch(demos, idx)
-        ref = jax.jit(result.model.policy_fn)(result.params, obs, key)
+        ref = jitted[kind](result.params, obs, key)
         got = jax.jit(policy.apply)(policy.params, obs, key)
         for k in ref:
             np.testing.assert_allclose(np.asarray(got[k]), np.asarray(ref[k]), rtol=1e-5, atol=1e-5)
@@ -182,6 +187,18 @@ def test_user_policy_protocol_check():
         check_spec_matches(spec, {"token_dim": 16})
 
 
+def test_vmappable_exported(exported, demos):
+    from bcp_jax.base.export import vmappable
+
+    policy = load_policy(exported["flow"])
+    fn = vmappable(policy)
+    obs = obs_batch(demos, np.arange(4))
+    out = jax.jit(jax.vmap(fn, in_axes=(0, None)))(obs, jax.random.key(5))
+    ref = policy.apply({}, obs, jax.random.key(5))
+    for k in ref:
+        np.testing.assert_allclose(np.asarray(out[k]), np.asarray(ref[k]), rtol=1e-5, atol=1e-5)
+
+
 def test_demo_format(demo_dir, demos):
     assert demos.actions.shape == (384, H, D_A) and demos.obs["objects"].shape == (384, K, D_O)
     with np.load(os.path.join(demo_dir, "task_a.npz"), allow_pickle=False) as z:
@@ -192,12 +209,14 @@ def test_demo_format(demo_dir, demos):
         demos_lib.load_demos(demo_dir, ["nope"])
 
 
-def test_checkpoint_resume(trained, demos):
+def test_same_seed_same_numbers_and_resume(trained, demos, tmp_path):
     cfg, result = trained["act"]
-    longer = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, steps=280))
-    resumed = train_base(longer, demos)
+    again = train_base(dataclasses.replace(cfg, out_dir=str(tmp_path)), demos)
+    assert again.history == result.history  # same config + seed -> same numbers on the CPU
+    longer = dataclasses.replace(cfg, out_dir=str(tmp_path), optim=dataclasses.replace(cfg.optim, steps=200))
+    resumed = train_base(longer, demos)  # resumes from the step-160 checkpoint
     steps = [h["step"] for h in resumed.history]
-    assert steps[:6] == [h["step"] for h in result.history] and steps[-1] == 280
+    assert steps[:4] == [h["step"] for h in result.history] and steps[-1] == 200
 
 
 def test_collect_real_demos(tmp_path):

@@ -54,6 +54,9 @@ class DemoConfig:
     """Record one (observation, expert chunk) pair every this many control steps."""
     replan_every: int = 10
     """The expert re-plans from a fresh noisy observation every this many steps while collecting."""
+    expert_reads: str = "true"
+    """What the expert plans from: "true" (the true state) or "noisy" (the recorded noisy observation).
+    The recorded observation is always the noisy one."""
     setting: str = "clean"
     only_success: bool = True
     """Keep only pairs from episodes the expert finished successfully."""
@@ -115,6 +118,10 @@ class BaseTrainConfig:
             bad("model.width", m.width, "an even integer")
         if d.replan_every > m.horizon:
             bad("demos.replan_every", d.replan_every, f"<= model.horizon = {m.horizon}")
+        if d.expert_reads not in ("true", "noisy"):
+            bad("demos.expert_reads", d.expert_reads, "one of ('true', 'noisy')")
+        if d.setting not in ("clean", "randomized"):
+            bad("demos.setting", d.setting, "one of ('clean', 'randomized')")
         if o.lr_schedule not in LR_SCHEDULES:
             bad("optim.lr_schedule", o.lr_schedule, f"one of {LR_SCHEDULES}")
         if not o.lr > 0:

@@ -2,9 +2,11 @@
 
 Collection (per task, ``setting="clean"``): ``batch_envs`` episodes are rolled out in one jitted,
 vmapped ``lax.scan`` over the episode. At every control step the expert plans a chunk of ``H``
-from the state's *noisy* observation (``Env.expert_chunk_from_state``); every ``record_every``
-steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The arm
-executes the expert's plan open loop and the expert re-plans from a fresh noisy observation every
+(``Env.expert_chunk_from_state``); every ``record_every``
+steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The expert
+plans from the true state by default (``expert_reads="true"``: the policy learns to act from the
+noisy observation what a well-informed expert would do) or from the noisy observation itself
+(``"noisy"``). The arm executes the expert's plan open loop and the expert re-plans every
 ``replan_every`` steps (random phase per episode), so the visited states look like those of a
 chunked policy. Steps after the episode ended are not recorded. With ``only_success`` only
 episodes the expert finished are kept.
@@ -91,9 +93,11 @@ def sha256_file(path: str) -> str:
     return h.hexdigest()
 
 
-def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, replan_every: int):
+def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, replan_every: int,
+                    label_noisy: bool = False):
     """Jitted ``collect(key) -> dict`` rolling out ``batch_envs`` expert episodes of ``env``.
 
+    The expert plans from the true state (``label_noisy=False``) or from the noisy observation.
     Returns arrays with leading ``(T_rec, batch_envs)``: ``obs`` dict, ``actions (.., H, d_a)``,
     ``valid`` (recorded before the episode ended), ``step``; plus ``success (batch_envs,)``.
     """
@@ -103,7 +107,7 @@ def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, repla
     def one_step(carry, t):
         state, plan, since, offset, key = carry
         key, k_exp = jax.random.split(key)
-        fresh = env.expert_chunk_from_state(state, k_exp, horizon)           # (H, d_a)
+        fresh = env.expert_chunk_from_state(state, k_exp, horizon, noisy=label_noisy)  # (H, d_a)
         replan = (t == 0) | ((t + offset) % replan_every == 0) | (since >= horizon)
         plan = jnp.where(replan, fresh, plan)
         since = jnp.where(replan, 0, since)
@@ -139,7 +143,8 @@ def collect_task(task: str, cfg: DemoConfig, horizon: int, progress: Callable[[s
     import envs_mjx
 
     env = envs_mjx.make(task, cfg.setting)
-    collect = make_collect_fn(env, horizon, cfg.batch_envs, cfg.record_every, cfg.replan_every)
+    collect = make_collect_fn(env, horizon, cfg.batch_envs, cfg.record_every, cfg.replan_every,
+                              label_noisy=cfg.expert_reads == "noisy")
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), envs_mjx.list_tasks().index(task))
     n_batches = -(-cfg.episodes_per_task // cfg.batch_envs)
     parts, successes = [], []

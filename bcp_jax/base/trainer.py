@@ -59,14 +59,27 @@ def check_demo_ids(cfg: BaseTrainConfig, demos: DemoSet) -> None:
                          f"{cfg.model.num_object_types} must exceed it")
 
 
+_COMPILED: dict = {}
+
+
+def _model_and_step(cfg: BaseTrainConfig, obs_shapes, tasks, action_dim):
+    """Model, optimiser and jitted train chunk, shared by runs with the same shapes and configs."""
+    cache_key = (cfg.model, cfg.optim, cfg.log_every, tuple(sorted(obs_shapes.items())), tasks, action_dim)
+    if cache_key not in _COMPILED:
+        model = bc.make_base_model(cfg.model, obs_shapes, tasks, action_dim=action_dim)
+        optimizer = bc.make_optimizer(cfg.optim)
+        _COMPILED[cache_key] = (model, optimizer,
+                                bc.make_train_chunk(model, optimizer, cfg.optim.batch_size, cfg.log_every))
+    return _COMPILED[cache_key]
+
+
 def train_base(cfg: BaseTrainConfig, demos: DemoSet,
                progress_fn: Callable[[int, dict], None] | None = None) -> TrainResult:
     """Train ``cfg.model.kind`` on ``demos``; checkpoint every ``cfg.checkpoint_every`` steps."""
     check_demo_ids(cfg, demos)
     obs_shapes = {k: (tuple(v.shape[1:]), v.dtype.name) for k, v in demos.obs.items()}
     tasks = tuple(demos.manifest["loaded_tasks"])
-    model = bc.make_base_model(cfg.model, obs_shapes, tasks, action_dim=int(demos.actions.shape[-1]))
-    optimizer = bc.make_optimizer(cfg.optim)
+    model, optimizer, train_chunk = _model_and_step(cfg, obs_shapes, tasks, int(demos.actions.shape[-1]))
     stats = bc.dataset_stats(demos.obs, demos.actions)
     data = demo_arrays(demos)
 
@@ -85,7 +98,6 @@ def train_base(cfg: BaseTrainConfig, demos: DemoSet,
                 history = [h for h in json.load(f) if h["step"] <= latest]
 
     chunk = cfg.log_every
-    train_chunk = bc.make_train_chunk(model, optimizer, cfg.optim.batch_size, chunk)
     step = int(state.step)
     while step < cfg.optim.steps:
         state, metrics = train_chunk(state, data, stats)
