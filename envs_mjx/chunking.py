@@ -1,0 +1,128 @@
+"""Chunk execution with per-decision horizons (DESIGN.md section 2 semantics).
+
+`execute_chunks` is generic: a planner `plan_fn(state, key) -> (H, d_a)` (one call = one
+base-policy / expert call) and a horizon rule `horizon_fn(decision_index, key) -> int`. An outer
+`lax.scan` runs decisions; an inner `lax.scan` over the H actions of the chunk applies the first
+`horizon` of them and masks the rest, and masks everything once the episode is done (if the
+episode ends inside a prefix the rest is not executed and not counted). Unbatched: `jax.vmap` it.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class ChunkRollout:
+    """Result of one episode of chunked execution."""
+
+    state: object  # final env State
+    success: jax.Array  # () float32
+    calls: jax.Array  # () int32, planner calls made while the episode was running
+    executed_steps: jax.Array  # () int32, control steps applied
+    horizons: jax.Array  # (max_decisions,) int32, horizon of each decision (0 once done)
+
+
+def execute_chunks(
+    step_fn: Callable,
+    plan_fn: Callable,
+    horizon_fn: Callable,
+    state,
+    key: jax.Array,
+    chunk_size: int,
+    max_decisions: int,
+) -> ChunkRollout:
+    """Runs one episode as a sequence of (chunk, horizon) decisions.
+
+    Args:
+      step_fn: env step `(state, action) -> state`; must freeze the state once `state.done`.
+      plan_fn: `(state, key) -> (chunk_size, d_a)` actions.
+      horizon_fn: `(decision_index, key) -> int` in 1..chunk_size.
+      state: the env state after reset.
+      key: PRNG key for planning and horizons.
+      chunk_size: H, static.
+      max_decisions: static bound on decisions; enough to reach the episode's step limit.
+    """
+
+    def decision(carry, idx):
+        state, calls, steps = carry
+        k_plan, k_h = jax.random.split(jax.random.fold_in(key, idx))
+        running = state.done <= 0
+        chunk = plan_fn(state, k_plan)
+        horizon = jnp.clip(horizon_fn(idx, k_h), 1, chunk_size)
+
+        def act(s, j):
+            live = (j < horizon) & (s.done <= 0)
+            s_next = step_fn(s, chunk[j])
+            s = jax.tree.map(lambda a, b: jnp.where(live, a, b), s_next, s)
+            return s, live
+
+        state, live = jax.lax.scan(act, state, jnp.arange(chunk_size))
+        calls = calls + running.astype(jnp.int32)
+        steps = steps + jnp.sum(live).astype(jnp.int32)
+        return (state, calls, steps), jnp.where(running, horizon, 0).astype(jnp.int32)
+
+    zero = jnp.zeros((), jnp.int32)
+    (state, calls, steps), horizons = jax.lax.scan(
+        decision, (state, zero, zero), jnp.arange(max_decisions)
+    )
+    return ChunkRollout(state, state.metrics["success"], calls, steps, horizons)
+
+
+def phase_horizon_fn(phase, horizon: int) -> Callable:
+    """Phase-shift schedule: the first chunk executes `phase` actions, every later one `horizon`."""
+
+    def fn(idx, key):
+        del key
+        return jnp.where(idx == 0, phase, horizon)
+
+    return fn
+
+
+def max_decisions_for(episode_length: int, min_horizon: int) -> int:
+    """Decisions needed to reach the step limit when every horizon is at least `min_horizon`,
+    plus one for a short first (phase-shifted) chunk."""
+    return -(-episode_length // min_horizon) + 1
+
+
+def execute_schedule(
+    step_fn: Callable,
+    plan_fn: Callable,
+    horizon_fn: Callable,
+    state,
+    key: jax.Array,
+    chunk_size: int,
+    num_steps: int,
+) -> ChunkRollout:
+    """Same semantics as `execute_chunks`, as one flat scan over control steps.
+
+    The planner is evaluated at every step but its chunk is only taken (and counted as a call)
+    when the current prefix is used up, so this suits cheap planners (scripted experts): it
+    costs `num_steps` env steps whatever the horizons, where `execute_chunks` costs
+    `max_decisions * chunk_size`. Planning keys are `fold_in(key, decision_index)` in both, so
+    with the same inputs both return the same rollout.
+    """
+
+    def body(carry, _):
+        state, chunk, pos, horizon, dec, calls, steps = carry
+        running = state.done <= 0
+        need = (pos >= horizon) & running
+        k_plan, k_h = jax.random.split(jax.random.fold_in(key, dec))
+        chunk = jnp.where(need, plan_fn(state, k_plan), chunk)
+        horizon = jnp.where(need, jnp.clip(horizon_fn(dec, k_h), 1, chunk_size), horizon)
+        pos = jnp.where(need, 0, pos)
+        dec = dec + need.astype(jnp.int32)
+        calls = calls + need.astype(jnp.int32)
+        state = step_fn(state, chunk[jnp.minimum(pos, chunk_size - 1)])
+        steps = steps + running.astype(jnp.int32)
+        return (state, chunk, pos + 1, horizon, dec, calls, steps), None
+
+    zero = jnp.zeros((), jnp.int32)
+    d_a = jax.eval_shape(plan_fn, state, key).shape[-1]
+    init = (state, jnp.zeros((chunk_size, d_a)), zero, zero, zero, zero, zero)
+    (state, _, _, _, dec, calls, steps), _ = jax.lax.scan(body, init, None, length=num_steps)
+    return ChunkRollout(state, state.metrics["success"], calls, steps, jnp.zeros((0,), jnp.int32))
