@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-# plan_fn(obs (B, ...), key) -> (chunk (B, H, d_a), features pytree with leading B)
+# plan_fn(states (B, ...), key) -> (chunk (B, H, d_a), features pytree with leading B). A base policy
+# reads only `states.obs`; a scripted expert chunker may read more (e.g. the instance's mode).
 PlanFn = Callable[[Any, jax.Array], tuple[jax.Array, Any]]
 # horizon_fn(decision_index () int32, features, key) -> (steps (B,) int32, record pytree, leading B)
 HorizonFn = Callable[[jax.Array, Any, jax.Array], tuple[jax.Array, Any]]
@@ -79,7 +80,8 @@ def chunked_rollout(
     Args:
       step_fn: batched env step, `(states (B, ...), actions (B, d_a)) -> states`; its states carry
         `obs`, `done` `(B,)` and `metrics["success"]` `(B,)` (MuJoCo Playground layout).
-      plan_fn: one base-policy call on the batch: `(obs, key) -> (chunk (B, H, d_a), features)`.
+      plan_fn: one base-policy call on the batch: `(states, key) -> (chunk (B, H, d_a), features)`;
+        a base policy reads `states.obs` only.
       horizon_fn: `(decision_index, features, key) -> (steps (B,) int32, record)`; steps are clipped
         to [1, H].
       state: batched initial states (from a vmapped `reset`).
@@ -94,7 +96,7 @@ def chunked_rollout(
         state, calls, executed, key = carry
         key, plan_key, horizon_key = jax.random.split(key, 3)
         running = state.done <= 0
-        chunk, features = plan_fn(state.obs, plan_key)
+        chunk, features = plan_fn(state, plan_key)
         horizon = chunk.shape[1]
         steps, record = horizon_fn(decision_index, features, horizon_key)
         steps = jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon)

@@ -121,8 +121,8 @@ def make_train_step(
         # Every member of a group starts from the same instance (same reset key).
         states = jax.vmap(env.reset)(jnp.repeat(instance_keys, group, axis=0))
 
-        def plan_fn(obs, key):
-            features = policy_fn(base_params, obs, key)
+        def plan_fn(states, key):
+            features = policy_fn(base_params, states.obs, key)
             return features["actions"], features
 
         def horizon_fn(decision_index, features, key):
