@@ -96,6 +96,7 @@ class GRPOConfig:
     """GRPO with a fixed-horizon reference rollout (paper Sec. 3.3)."""
 
     group_size: int = 8  # G: G-1 adaptive rollouts + 1 reference
+    instances_per_step: int = 32  # I task instances per step: I * G = 256 parallel envs (paper)
     temperature: float = 1.0  # sampling temperature (ablation: 1.6)
     clip_low: float = 0.2
     clip_high: float = 0.28
@@ -106,6 +107,7 @@ class GRPOConfig:
 
     def validate(self, prefix: str = "grpo") -> None:
         _check_range(f"{prefix}.group_size", self.group_size, low=2)
+        _check_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
         _check_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
         _check_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
         _check_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
@@ -151,9 +153,11 @@ class BCPConfig:
     grpo: GRPOConfig = GRPOConfig()
     optim: OptimConfig = OptimConfig()
     out_dir: str = "runs/default"
+    checkpoint_every: int = 10  # training steps between orbax checkpoints (and at the end)
 
     def validate(self, prefix: str = "") -> None:
         _check_range(f"{prefix}seed", self.seed, low=0)
+        _check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
         _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         for field in ("head", "horizons", "reward", "grpo", "optim"):
             getattr(self, field).validate(f"{prefix}{field}")
