@@ -1,0 +1,147 @@
+"""Evaluating horizon strategies on a frozen base policy: success, calls, executed steps, runtime.
+
+`make_strategy_rollout` builds one jitted function per (task, strategy) that runs a batch of
+episodes with `bcp_jax.rollout.chunked_rollout`; every strategy sees the same base-policy call per
+decision, and those that need more samples (uncertainty, AAC) draw them with other noise — extra
+inference time, not extra calls (DESIGN.md section 5). Pure JAX; the CLI is `eval.py`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bcp_jax import strategies
+from bcp_jax.distribution import horizon_log_probs, sample_horizon
+from bcp_jax.rollout import chunked_rollout, num_decisions_needed
+
+# Paper Table 6: the measured LingBot-VLA inference time, for rows comparable with the paper's.
+PAPER_INFERENCE_SECONDS = 0.93810
+CONTROL_HZ = 50.0
+
+STRATEGY_NAMES = ("fixed", "random", "action_trigger", "uncertainty", "aac", "bcp")
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    """A horizon strategy and its parameters.
+
+    kind: one of STRATEGY_NAMES. horizon: E for "fixed". samples: chunks drawn per decision for
+    "uncertainty" / "aac" (the executed chunk is sample 0). threshold: action delta (m) for
+    "action_trigger", per-step std (m) for "uncertainty"; alpha: AAC's movement floor.
+    head/params/temperature/greedy: the trained BCP head for "bcp".
+    """
+
+    kind: str
+    horizon: int = 50
+    samples: int = 1
+    threshold: float = 0.0
+    alpha: float = 3.0
+    head: Any = None
+    head_kind: str = "bernoulli"
+    params: Any = None
+    temperature: float = 1.0
+    greedy: bool = False
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        if self.label:
+            return self.label
+        return f"fixed-{self.horizon}" if self.kind == "fixed" else self.kind
+
+
+def _strategy_steps(strategy: Strategy, features: dict, candidates: Sequence[int], key: jax.Array) -> jax.Array:
+    actions = features["actions"]
+    batch = actions.shape[0]
+    if strategy.kind == "fixed":
+        return strategies.fixed_horizon(batch, strategy.horizon)
+    if strategy.kind == "random":
+        return strategies.random_horizon(key, batch, candidates)
+    if strategy.kind == "action_trigger":
+        return strategies.action_trigger_horizon(actions, strategy.threshold, candidates)
+    if strategy.kind == "uncertainty":
+        return strategies.uncertainty_horizon(features["samples"], strategy.threshold, candidates)
+    if strategy.kind == "aac":
+        return strategies.aac_horizon(features["samples"], strategy.alpha)
+    if strategy.kind == "bcp":
+        logits = strategy.head.apply(strategy.params, features["tokens"], actions, features["velocity"])
+        log_probs = horizon_log_probs(logits, strategy.head_kind, strategy.temperature)
+        index = jnp.argmax(log_probs, -1) if strategy.greedy else sample_horizon(key, log_probs)
+        return jnp.asarray(candidates, jnp.int32)[index]
+    raise ValueError(f"unknown strategy kind {strategy.kind!r}; allowed: {', '.join(STRATEGY_NAMES)}")
+
+
+def make_strategy_rollout(
+    env,
+    policy_fn: Callable,
+    policy_params: Any,
+    strategy: Strategy,
+    candidates: Sequence[int],
+) -> Callable:
+    """jit of `(instance_keys (B,), phases (B,) int32, key) -> metrics dict of (B,) arrays`.
+
+    `phases` shortens the first chunk (phase shift, DESIGN.md section 2); pass the strategy's own
+    horizon (or 50) for none. The decisions scanned cover the episode at the shortest horizon.
+    """
+    if strategy.kind not in STRATEGY_NAMES:
+        raise ValueError(f"unknown strategy kind {strategy.kind!r}; allowed: {', '.join(STRATEGY_NAMES)}")
+    shortest = strategy.horizon if strategy.kind == "fixed" else (2 if strategy.kind == "aac" else min(candidates))
+    num_decisions = num_decisions_needed(env.episode_length, shortest, 1)
+    step_fn = jax.vmap(env.step)
+
+    def plan_fn(states, key):
+        out = policy_fn(policy_params, states.obs, key)
+        features = dict(out)
+        if strategy.samples > 1:
+            extra = [policy_fn(policy_params, states.obs, jax.random.fold_in(key, i))["actions"]
+                     for i in range(1, strategy.samples)]
+            features["samples"] = jnp.stack([out["actions"], *extra], axis=1)  # (B, K, H, d_a)
+        return out["actions"], features
+
+    @jax.jit
+    def run(instance_keys, phases, key):
+        states = jax.vmap(env.reset)(instance_keys)
+
+        def horizon_fn(decision_index, features, key):
+            steps = _strategy_steps(strategy, features, candidates, key)
+            # the first chunk of a phase-shifted run executes `phases` actions (at most the choice)
+            first = phases if strategy.kind == "fixed" else jnp.minimum(phases, steps)
+            return jnp.where(decision_index == 0, first, steps), ()
+
+        result = chunked_rollout(step_fn, plan_fn, horizon_fn, states, key, num_decisions)
+        mask = result.decision_mask
+        chosen = jnp.sum(result.steps_chosen * mask, 1) / jnp.maximum(jnp.sum(mask, 1), 1)
+        return {
+            "success": result.success,
+            "calls": result.calls,
+            "executed_steps": result.executed_steps,
+            "mean_horizon": chosen,
+        }
+
+    return run
+
+
+def measure_inference_seconds(policy_fn: Callable, params: Any, obs: dict, repeats: int = 20) -> float:
+    """Median wall time of one jitted base-policy call on `obs` (batch as given)."""
+    fn = jax.jit(policy_fn)
+    key = jax.random.key(0)
+    jax.block_until_ready(fn(params, obs, key))
+    times = []
+    for i in range(repeats):
+        tic = time.perf_counter()
+        jax.block_until_ready(fn(params, obs, jax.random.fold_in(key, i)))
+        times.append(time.perf_counter() - tic)
+    return float(np.median(times))
+
+
+def estimated_runtime(calls: np.ndarray, executed_steps: np.ndarray, inference_seconds: float,
+                      control_hz: float = CONTROL_HZ) -> np.ndarray:
+    """Paper Table 6: calls * t_infer + executed_steps / control_hz, per episode (seconds)."""
+    return np.asarray(calls) * inference_seconds + np.asarray(executed_steps) / control_hz
