@@ -81,7 +81,11 @@ def main(argv=None) -> int:
     ap.add_argument("--phase-episodes", type=int, default=100, help="instances per phase (paired across phases)")
     ap.add_argument("--seed", type=int, default=1234, help="instance seed (demos use other keys)")
     ap.add_argument("--out", default="runs/base_quality")
+    ap.add_argument("--compile-cache", default="runs/jax_cache", help="persistent XLA cache ('' = off)")
     args = ap.parse_args(argv)
+    if args.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", os.path.abspath(args.compile_cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
 
     tasks = args.tasks or list(envs_mjx.list_tasks())
     os.makedirs(args.out, exist_ok=True)
@@ -93,7 +97,7 @@ def main(argv=None) -> int:
 
     def save():
         with open(os.path.join(args.out, "base_quality.json"), "w") as f:
-            json.dump(results, f, indent=2)
+            json.dump(results, f, indent=2, default=float)
         with open(os.path.join(args.out, "base_quality.md"), "w") as f:
             f.write("\n".join(lines) + "\n")
 
@@ -105,7 +109,7 @@ def main(argv=None) -> int:
                 fn = make_policy_rollout(env, policy, args.horizon)
                 keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
                 succ, calls, steps = run_episodes(fn, keys, np.full(args.episodes, args.horizon), args.batch)
-                lo, hi = wilson(succ.sum(), len(succ))
+                lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
                 row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),
                        "ci95": [lo, hi], "episodes": int(len(succ)), "calls": float(calls.mean()),
                        "steps": float(steps.mean()), "seconds": time.time() - t0}
