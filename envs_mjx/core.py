@@ -82,7 +82,7 @@ class EnvConfig:
     obs_z_scale: float = 0.5
     obs_yaw_sigma0: float = 0.02
     obs_yaw_slope: float = 0.5
-    occlusion_radius: float = 0.05
+    occlusion_radius: float = 0.04
     occlusion_pos_sigma: float = 0.03
     occlusion_yaw_sigma: float = 0.3
     # actuation noise: per step N(0, action_noise) on x, y, z targets plus a per-episode bias
@@ -254,8 +254,10 @@ class GantryEnv:
         self._free_qadr = {o.body: mj.jnt_qposadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
         self._free_dadr = {o.body: mj.jnt_dofadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
         self._body_id = {o.body: bid(o.body) for o in tokens}
+        # static fixtures are mocap bodies (placed through data.mocap_pos); bodies with their own
+        # joints (the buttons) are placed by the task through qpos
         self._mocap_id = {o.body: int(mj.body_mocapid[bid(o.body)]) for o in tokens if not o.free}
-        assert all(i >= 0 for i in self._mocap_id.values()), "static fixtures must be mocap bodies"
+        self._mocap_id = {k: v for k, v in self._mocap_id.items() if v >= 0}
         sizes = np.zeros((MAX_OBJECTS, 3), np.float32)
         types = np.zeros((MAX_OBJECTS,), np.int32)
         for i, o in enumerate(tokens):
@@ -276,7 +278,8 @@ class GantryEnv:
         """Task-specific ids (called at the end of __init__)."""
 
     def _sample_instance(self, key: jax.Array) -> dict:
-        """Returns {"free": {body: (x, y, z, yaw)}, "static": {body: (x, y, yaw)}}."""
+        """Returns {"free": {body: (x, y, z, yaw)}, "static": {mocap body: (x, y, yaw)},
+        optionally "qpos": {qpos address: value}}."""
         raise NotImplementedError
 
     def _keyframes(self, step, proprio, objects, mode) -> jax.Array:
@@ -386,6 +389,8 @@ class GantryEnv:
         free = dict(inst["free"])
         if self.distractor_names:
             free.update(self._sample_distractors(k_dist, inst))
+        for adr, value in inst.get("qpos", {}).items():
+            qpos = qpos.at[adr].set(value)
         for name, (x, y, z, yaw) in free.items():
             a = self._free_qadr[name]
             qpos = qpos.at[a : a + 3].set(jnp.stack([x, y, z]))

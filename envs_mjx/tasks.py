@@ -232,7 +232,7 @@ class HangRing(PickPlaceEnv):
         return obj_xy(objects, 1) + off, tcp_yaw
 
     def _instance(self, ox, oy, oyaw, gx, gy, gyaw):
-        return {"free": {"ring": (ox, oy, jnp.asarray(0.0065), oyaw)}, "static": {"post": (gx, gy, gyaw)}}
+        return {"free": {"ring": (ox, oy, jnp.asarray(0.006), oyaw)}, "static": {"post": (gx, gy, gyaw)}}
 
     def _success(self, data, info):
         r, p = self._pos(data, "ring"), self._pos(data, "post")
@@ -259,7 +259,9 @@ class PressButtons(GantryEnv):
         import mujoco
 
         jid = lambda n: mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)
-        self._btn_qadr = np.array([self.mj_model.jnt_qposadr[jid("button_a")], self.mj_model.jnt_qposadr[jid("button_b")]])
+        adr = lambda n: int(self.mj_model.jnt_qposadr[jid(n)])
+        self._btn_qadr = np.array([adr("button_a"), adr("button_b")])
+        self._btn_xy_qadr = {n: (adr(f"{n}_x"), adr(f"{n}_y")) for n in ("button_a", "button_b")}
 
     def _sample_instance(self, key):
         cfg = self.config
@@ -269,8 +271,8 @@ class PressButtons(GantryEnv):
         ay = _uniform(k[2], -cfg.y_range, cfg.y_range)
         bx = -sign * _uniform(k[3], cfg.x_near, cfg.x_far)
         by = _uniform(k[4], -cfg.y_range, cfg.y_range)
-        zero = jnp.zeros(())
-        return {"free": {}, "static": {"button_a": (ax, ay, zero), "button_b": (bx, by, zero)}}
+        qa, qb = self._btn_xy_qadr["button_a"], self._btn_xy_qadr["button_b"]
+        return {"free": {}, "static": {}, "qpos": {qa[0]: ax, qa[1]: ay, qb[0]: bx, qb[1]: by}}
 
     def _keyframes(self, step, proprio, objects, mode):
         a, b = obj_xy(objects, 0), obj_xy(objects, 1)

@@ -54,7 +54,7 @@
     <position name="y" joint="y" kp="3000" kv="110" ctrlrange="-0.45 0.45" forcerange="-150 150"/>
     <position name="z" joint="z" kp="3000" kv="110" ctrlrange="0.026 0.45" forcerange="-150 150"/>
     <position name="yaw" joint="yaw" kp="10" kv="0.6" ctrlrange="-3.2 3.2" forcerange="-5 5"/>
-    <position name="finger_left" joint="finger_left" kp="300" kv="6" ctrlrange="0 0.04" forcerange="-10 10"/>
-    <position name="finger_right" joint="finger_right" kp="300" kv="6" ctrlrange="0 0.04" forcerange="-10 10"/>
+    <position name="finger_left" joint="finger_left" kp="1000" kv="12" ctrlrange="0 0.04" forcerange="-30 30"/>
+    <position name="finger_right" joint="finger_right" kp="1000" kv="12" ctrlrange="0 0.04" forcerange="-30 30"/>
   </actuator>
 </mujoco>

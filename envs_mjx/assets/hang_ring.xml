@@ -21,14 +21,15 @@
   <worldbody>
     <light pos="0 0 1.5" dir="0 0 -1"/>
     <geom name="floor" type="plane" size="0.6 0.6 0.05" contype="1" conaffinity="1" rgba="0.8 0.75 0.7 1"/>
-    <body name="ring" pos="0.1 0 0.007">
+    <body name="ring" pos="0.1 0 0.006">
       <freejoint name="ring"/>
-      <inertial pos="0 0 0" mass="0.06" diaginertia="4e-5 4e-5 8e-5"/>
-      <!-- outer 8 cm, inner opening about 5.6 cm; sides along the ring frame's x and y -->
-      <geom name="ring_side0" class="object" type="capsule" fromto="0.034 -0.034 0 0.034 0.034 0" size="0.006" rgba="0.9 0.7 0.1 1"/>
-      <geom name="ring_side1" class="object" type="capsule" fromto="-0.034 -0.034 0 -0.034 0.034 0" size="0.006" rgba="0.9 0.7 0.1 1"/>
-      <geom name="ring_side2" class="object" type="capsule" fromto="-0.034 0.034 0 0.034 0.034 0" size="0.006" rgba="0.9 0.7 0.1 1"/>
-      <geom name="ring_side3" class="object" type="capsule" fromto="-0.034 -0.034 0 0.034 -0.034 0" size="0.006" rgba="0.9 0.7 0.1 1"/>
+      <inertial pos="0 0 0" mass="0.04" diaginertia="3e-5 3e-5 6e-5"/>
+      <!-- outer 8 cm, inner opening 5.6 cm. Sides 0 / 1 (at +-x of the ring frame) are the grasp
+           handles and touch the fingers; sides 2 / 3 collide with the floor and the post only. -->
+      <geom name="ring_side0" class="object" type="box" pos="0.034 0 0" size="0.006 0.04 0.006" rgba="0.9 0.7 0.1 1"/>
+      <geom name="ring_side1" class="object" type="box" pos="-0.034 0 0" size="0.006 0.04 0.006" rgba="0.9 0.7 0.1 1"/>
+      <geom name="ring_side2" class="object" type="box" pos="0 0.034 0" size="0.028 0.006 0.006" conaffinity="9" rgba="0.9 0.7 0.1 1"/>
+      <geom name="ring_side3" class="object" type="box" pos="0 -0.034 0" size="0.028 0.006 0.006" conaffinity="9" rgba="0.9 0.7 0.1 1"/>
     </body>
     <body name="post" pos="-0.1 0.1 0" mocap="true">
       <geom name="post" class="fixture" type="capsule" fromto="0 0 0 0 0 0.09" size="0.008"/>

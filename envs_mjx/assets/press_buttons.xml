@@ -21,22 +21,25 @@
   <worldbody>
     <light pos="0 0 1.5" dir="0 0 -1"/>
     <geom name="floor" type="plane" size="0.6 0.6 0.05" contype="1" conaffinity="1" rgba="0.8 0.75 0.7 1"/>
-    <body name="button_a" pos="0.1 0 0" mocap="true">
-      <geom name="button_a_base" class="marker" type="box" pos="0 0 0.019" size="0.02 0.02 0.019" rgba="0.3 0.3 0.3 1"/>
-      <body name="button_a_cap" pos="0 0 0.045">
-        <joint name="button_a" type="slide" axis="0 0 1" range="-0.015 0" stiffness="60" springref="0.01" damping="1"/>
-        <inertial pos="0 0 0" mass="0.02" diaginertia="1e-6 1e-6 1e-6"/>
-        <!-- the cap collides only with the pusher sphere (conaffinity bit 4) -->
-        <geom name="button_a" type="box" size="0.008 0.008 0.006" contype="0" conaffinity="4" condim="3" rgba="0.9 0.1 0.1 1"/>
-      </body>
+    <!-- button a: the cap rides on heavily damped x / y slides (placed per instance through
+         qpos) and a sprung z slide; it collides only with the pusher sphere (conaffinity bit 4) -->
+    <body name="button_a" pos="0 0 0.045">
+      <joint name="button_a_x" type="slide" axis="1 0 0" damping="2000" armature="5"/>
+      <joint name="button_a_y" type="slide" axis="0 1 0" damping="2000" armature="5"/>
+      <joint name="button_a" type="slide" axis="0 0 1" range="-0.015 0" stiffness="60" springref="0.01" damping="1"/>
+      <inertial pos="0 0 0" mass="0.02" diaginertia="1e-6 1e-6 1e-6"/>
+      <geom name="button_a" type="box" size="0.008 0.008 0.006" contype="0" conaffinity="4" condim="3" rgba="0.9 0.1 0.1 1"/>
+      <geom name="button_a_stem" class="marker" type="cylinder" pos="0 0 -0.025" size="0.012 0.02" rgba="0.3 0.3 0.3 1"/>
     </body>
-    <body name="button_b" pos="-0.1 0.1 0" mocap="true">
-      <geom name="button_b_base" class="marker" type="box" pos="0 0 0.019" size="0.02 0.02 0.019" rgba="0.3 0.3 0.3 1"/>
-      <body name="button_b_cap" pos="0 0 0.045">
-        <joint name="button_b" type="slide" axis="0 0 1" range="-0.015 0" stiffness="60" springref="0.01" damping="1"/>
-        <inertial pos="0 0 0" mass="0.02" diaginertia="1e-6 1e-6 1e-6"/>
-        <geom name="button_b" type="box" size="0.008 0.008 0.006" contype="0" conaffinity="4" condim="3" rgba="0.1 0.1 0.9 1"/>
-      </body>
+    <!-- button b: the cap rides on heavily damped x / y slides (placed per instance through
+         qpos) and a sprung z slide; it collides only with the pusher sphere (conaffinity bit 4) -->
+    <body name="button_b" pos="0 0 0.045">
+      <joint name="button_b_x" type="slide" axis="1 0 0" damping="2000" armature="5"/>
+      <joint name="button_b_y" type="slide" axis="0 1 0" damping="2000" armature="5"/>
+      <joint name="button_b" type="slide" axis="0 0 1" range="-0.015 0" stiffness="60" springref="0.01" damping="1"/>
+      <inertial pos="0 0 0" mass="0.02" diaginertia="1e-6 1e-6 1e-6"/>
+      <geom name="button_b" type="box" size="0.008 0.008 0.006" contype="0" conaffinity="4" condim="3" rgba="0.1 0.1 0.9 1"/>
+      <geom name="button_b_stem" class="marker" type="cylinder" pos="0 0 -0.025" size="0.012 0.02" rgba="0.3 0.3 0.3 1"/>
     </body>
     <!-- distractors (randomized setting only; removed from the clean model) -->
     <body name="distractor0" pos="0.3 0.3 0.015">
