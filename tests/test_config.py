@@ -27,7 +27,10 @@ def test_default_file_equals_dataclass_defaults():
     assert load_config(BCPConfig, CONFIGS / "default.toml") == dataclasses.replace(BCPConfig())
 
 
-@pytest.mark.parametrize("path", sorted((CONFIGS / "ablations").glob("*.toml")), ids=lambda p: p.stem)
+BCP_CONFIG_FILES = sorted((CONFIGS / "ablations").glob("*.toml")) + [CONFIGS / "cpu.toml"]
+
+
+@pytest.mark.parametrize("path", BCP_CONFIG_FILES, ids=lambda p: p.stem)
 def test_every_shipped_config_loads_and_differs_from_default(path):
     config = load_config(BCPConfig, path)
     assert config != BCPConfig()
