@@ -176,7 +176,7 @@ def _constructed(env, free, info_extra=None, tcp=(0.0, 0.0, 0.2), fingers=0.0, m
     d = d.replace(qpos=d.qpos.at[env._finger_qadr].set(fingers))
     for body, pos in (mocap or {}).items():
         d = d.replace(mocap_pos=d.mocap_pos.at[env._mocap_id[body]].set(jnp.asarray(pos)))
-    d = mjx.kinematics(env.mjx_model, d)
+    d = jax.jit(mjx.kinematics)(env.mjx_model, d)
     info = {"step": jnp.asarray(100)}
     info.update(info_extra or {})
     return bool(env._success(d, info))
