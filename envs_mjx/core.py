@@ -68,8 +68,9 @@ class EnvConfig:
     """Every knob of a task. `make(name, setting, **overrides)` replaces fields by name.
 
     Noise model (per object token, per observation; d = |tcp - object centre| in metres):
-      sigma_pos = obs_pos_sigma0 + obs_pos_slope * d  (+ occlusion_pos_sigma if d < occlusion_radius)
-      sigma_yaw = obs_yaw_sigma0 + obs_yaw_slope * d  (+ occlusion_yaw_sigma if d < occlusion_radius)
+      sigma_pos = obs_pos_sigma0 + obs_pos_slope * d  (+ occlusion_pos_sigma if d < r_occ)
+      sigma_yaw = obs_yaw_sigma0 + obs_yaw_slope * d  (+ occlusion_yaw_sigma if d < r_occ)
+    with r_occ = occlusion_radius + the object's `ObjectSpec.occlusion_extra` (hang_ring only).
     applied to x, y (z gets `obs_z_scale` times sigma_pos) and to the yaw before sin/cos.
     """
 
@@ -133,7 +134,8 @@ class ObjectSpec:
     body: str
     kind: str
     size: tuple
-    free: bool  # True: has a freejoint (pose set in qpos); False: static fixture (body_pos)
+    free: bool  # True: has a freejoint (pose set in qpos); False: static fixture (mocap / joints)
+    occlusion_extra: float = 0.0  # added to occlusion_radius for this object (large objects)
 
 
 def min_jerk(s: jax.Array) -> jax.Array:
@@ -265,6 +267,7 @@ class GantryEnv:
             types[i] = OBJECT_TYPES[o.kind]
         self._sizes, self._types = sizes, types
         self._mask = np.arange(MAX_OBJECTS) < len(tokens)
+        self._occ_extra = np.array([o.occlusion_extra for o in tokens], np.float32)
         # bodies and geoms whose mass / friction the randomized setting scales
         free_bodies = [bid(o.body) for o in tokens if o.free]
         self._rand_bodies = np.array(free_bodies, np.int32)
@@ -346,7 +349,7 @@ class GantryEnv:
         pos, oyaw = self._object_poses(data)
         if key is not None:
             d = jnp.linalg.norm(pos - tcp, axis=-1)
-            occ = (d < cfg.occlusion_radius).astype(jnp.float32)
+            occ = (d < cfg.occlusion_radius + self._occ_extra).astype(jnp.float32)
             s_pos = cfg.obs_pos_sigma0 + cfg.obs_pos_slope * d + cfg.occlusion_pos_sigma * occ
             s_yaw = cfg.obs_yaw_sigma0 + cfg.obs_yaw_slope * d + cfg.occlusion_yaw_sigma * occ
             k1, k2 = jax.random.split(key)

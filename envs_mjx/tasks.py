@@ -156,11 +156,11 @@ class StackBlocks(PickPlaceEnv):
 
 
 class PegInsert(PickPlaceEnv):
-    """Insert a 2.4 cm square peg into a 3.6 cm socket (6 mm clearance a side), then let go."""
+    """Insert a 2.4 cm square peg into a 4.0 cm socket (8 mm clearance a side), then let go."""
 
     name = "peg_insert"
     xml = "peg_insert.xml"
-    objects = (ObjectSpec("peg", "peg", (0.012, 0.012, 0.04), True), ObjectSpec("socket", "socket", (0.038, 0.038, 0.015), False))
+    objects = (ObjectSpec("peg", "peg", (0.012, 0.012, 0.04), True), ObjectSpec("socket", "socket", (0.04, 0.04, 0.015), False))
     kf_times = (0, 35, 60, 72, 100, 145, 175, 187, 210)
     main_object = "peg"
     grasp_z = 0.058
@@ -208,7 +208,12 @@ class HangRing(PickPlaceEnv):
 
     name = "hang_ring"
     xml = "hang_ring.xml"
-    objects = (ObjectSpec("ring", "ring", (0.04, 0.04, 0.006), True), ObjectSpec("post", "post", (0.008, 0.008, 0.045), False))
+    # the ring is 8 cm wide and, held by one side, covers the post while it is lowered: both
+    # tokens are occluded out to occlusion_radius + 4 cm / 3.4 cm from the tcp
+    objects = (
+        ObjectSpec("ring", "ring", (0.04, 0.04, 0.006), True, occlusion_extra=0.04),
+        ObjectSpec("post", "post", (0.008, 0.008, 0.045), False, occlusion_extra=0.034),
+    )
     kf_times = (0, 40, 65, 77, 105, 155, 185, 197, 220)
     main_object = "ring"
     grasp_z = 0.026

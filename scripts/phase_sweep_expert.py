@@ -92,7 +92,7 @@ def main(argv=None):
         if args.expert_episodes:
             es = succ[m:]
             res["expert_success"] = float(es.mean())
-            res["expert_ci"] = wilson(es.sum(), len(es))
+            res["expert_ci"] = [float(x) for x in wilson(float(es.sum()), len(es))]
             res["expert_episodes"] = len(es)
         results[task] = res
         print(f"[{task}] {res['seconds']:.0f}s  SR by phase: " + " ".join(f"{v:.2f}" for v in res["phase_success"]), flush=True)

@@ -1,4 +1,4 @@
-<!-- Task peg_insert: pick a square peg (2.4 cm) and insert it into a 3.6 cm square socket (6 mm clearance per side). -->
+<!-- Task peg_insert: pick a square peg (2.4 cm) and insert it into a 4.0 cm square socket (8 mm clearance per side). -->
 <mujoco model="peg_insert">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" iterations="5" ls_iterations="8" integrator="implicitfast">
@@ -27,11 +27,11 @@
       <geom name="peg" class="object" type="box" size="0.012 0.012 0.04" rgba="0.2 0.5 0.9 1"/>
     </body>
     <body name="socket" pos="-0.1 0.1 0" mocap="true">
-      <!-- four walls around a 3.6 cm square opening, 3 cm tall -->
-      <geom name="socket_wall0" class="fixture" type="box" pos="0.028 0 0.015" size="0.01 0.038 0.015"/>
-      <geom name="socket_wall1" class="fixture" type="box" pos="-0.028 0 0.015" size="0.01 0.038 0.015"/>
-      <geom name="socket_wall2" class="fixture" type="box" pos="0 0.028 0.015" size="0.018 0.01 0.015"/>
-      <geom name="socket_wall3" class="fixture" type="box" pos="0 -0.028 0.015" size="0.018 0.01 0.015"/>
+      <!-- four walls around a 4.0 cm square opening, 3 cm tall -->
+      <geom name="socket_wall0" class="fixture" type="box" pos="0.03 0 0.015" size="0.01 0.04 0.015"/>
+      <geom name="socket_wall1" class="fixture" type="box" pos="-0.03 0 0.015" size="0.01 0.04 0.015"/>
+      <geom name="socket_wall2" class="fixture" type="box" pos="0 0.03 0.015" size="0.02 0.01 0.015"/>
+      <geom name="socket_wall3" class="fixture" type="box" pos="0 -0.03 0.015" size="0.02 0.01 0.015"/>
     </body>
     <!-- distractors (randomized setting only; removed from the clean model) -->
     <body name="distractor0" pos="0.3 0.3 0.015">
