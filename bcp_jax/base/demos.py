@@ -74,6 +74,7 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -190,6 +191,7 @@ def save_task_demos(directory: str, task: str, data: dict) -> dict:
     fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".tmp-{task}", suffix=".npz")
     with os.fdopen(fd, "wb") as f:
         np.savez(f, **arrays)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return {"file": f"{task}.npz", "sha256": sha256_file(path), "num_pairs": int(data["actions"].shape[0]),
             "num_episodes": data["num_episodes"], "expert_success_rate": data["expert_success_rate"],
