@@ -42,6 +42,7 @@ class PickPlaceEnv(GantryEnv):
 
     grasp_z = 0.026
     place_z = 0.028
+    above_z = ABOVE_Z
     carry_z = CARRY_Z
     retreat_z = CARRY_Z
     approach = 0.03  # approach side offset (m) of keyframe 1, sign from the mode
@@ -90,7 +91,7 @@ class PickPlaceEnv(GantryEnv):
         return jnp.stack(
             [
                 kf(home[0:2], home[2], 0.0, 0.0),
-                kf(g_xy + app, ABOVE_Z, g_yaw, 0.0),
+                kf(g_xy + app, self.above_z, g_yaw, 0.0),
                 kf(g_xy, self.grasp_z, g_yaw, 0.0),
                 kf(g_xy, self.grasp_z, g_yaw, 1.0),
                 kf(g_xy, self.carry_z, g_yaw, 1.0),
@@ -163,6 +164,7 @@ class PegInsert(PickPlaceEnv):
     objects = (ObjectSpec("peg", "peg", (0.012, 0.012, 0.04), True), ObjectSpec("socket", "socket", (0.04, 0.04, 0.015), False))
     kf_times = (0, 35, 60, 72, 100, 145, 175, 187, 210)
     main_object = "peg"
+    above_z = 0.13  # finger tips clear the 8 cm peg while the hand comes in from the side
     grasp_z = 0.058
     carry_z = 0.15
     place_z = 0.062
