@@ -78,6 +78,13 @@ def cmd_demos(args) -> int:
     from bcp_jax.base.config import load_base_config
 
     cfg = load_base_config(args.config, args.overrides)
+    if args.relabel_from:
+        from bcp_jax.base.demos import relabel_demos
+
+        if cfg.demos.expert_reads != "noisy":
+            raise ValueError(f"--relabel-from makes expert-chunker labels: set demos.expert_reads=noisy "
+                             f"(got {cfg.demos.expert_reads!r})")
+        relabel_demos(args.relabel_from, cfg.demos.dir, cfg.model.horizon, cfg.demos.tasks or None, progress=print)
     demos = _ensure_demos(cfg, print)
     print(f"{demos.actions.shape[0]} pairs from tasks {demos.manifest['loaded_tasks']} in {cfg.demos.dir}")
     return 0
@@ -258,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bcp)
     p = sub.add_parser("demos", help="collect scripted-expert demos only")
     p.add_argument("--config", default="configs/base.toml")
+    p.add_argument("--relabel-from", default="", help="demo dir (expert_reads=true) to relabel with the "
+                   "expert chunker's noisy-observation plans into demos.dir (needs demos.expert_reads=noisy)")
     p.add_argument("overrides", nargs="*")
     p.set_defaults(func=cmd_demos)
     return parser

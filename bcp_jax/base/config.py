@@ -55,8 +55,9 @@ class DemoConfig:
     replan_every: int = 10
     """The expert re-plans from a fresh noisy observation every this many steps while collecting."""
     expert_reads: str = "true"
-    """What the expert plans from: "true" (the true state) or "noisy" (the recorded noisy observation).
-    The recorded observation is always the noisy one."""
+    """What the recorded expert chunk is planned from: "true" (the true state) or "noisy" (the recorded
+    noisy observation, i.e. imitate the expert chunker). The recorded observation is always the
+    noisy one; the executed plan always comes from the true state."""
     setting: str = "clean"
     only_success: bool = True
     """Keep only pairs from episodes the expert finished successfully."""

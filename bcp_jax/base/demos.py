@@ -3,12 +3,12 @@
 Collection (per task, ``setting="clean"``): ``batch_envs`` episodes are rolled out in one jitted,
 vmapped ``lax.scan`` over the episode. At every control step the expert plans a chunk of ``H``
 (``Env.expert_chunk_from_state``); every ``record_every``
-steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The expert
-plans from the true state by default (``expert_reads="true"``: the policy learns to act from the
-noisy observation what a well-informed expert would do) or from the noisy observation itself
-(``"noisy"``). The arm executes the expert's plan open loop and the expert re-plans every
-``replan_every`` steps (random phase per episode), so the visited states look like those of a
-chunked policy. Steps after the episode ended are not recorded. With ``only_success`` only
+steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The recorded
+chunk is planned from the true state (``expert_reads="true"``: the policy learns what a
+well-informed expert would do) or from the recorded noisy observation (``"noisy"``: the policy
+imitates the expert chunker). The arm executes the true-state expert's plan open loop, re-planning
+every ``replan_every`` steps (random phase per episode), so the visited states look like those of
+a chunked policy and the episodes succeed. Steps after the episode ended are not recorded. With ``only_success`` only
 episodes the expert finished are kept.
 
 On-disk format (directory ``dir``; no pickle anywhere, read with ``np.load(allow_pickle=False)``):
@@ -98,7 +98,10 @@ def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, repla
                     label_noisy: bool = False):
     """Jitted ``collect(key) -> dict`` rolling out ``batch_envs`` expert episodes of ``env``.
 
-    The expert plans from the true state (``label_noisy=False``) or from the noisy observation.
+    The executed plan always comes from the true state (successful, clean trajectories); the
+    recorded label is the expert chunk planned from the true state (``label_noisy=False``) or from
+    the recorded noisy observation (``label_noisy=True``: the policy then imitates the expert
+    chunker, a deterministic function of what it sees).
     Returns arrays with leading ``(T_rec, batch_envs)``: ``obs`` dict, ``actions (.., H, d_a)``,
     ``valid`` (recorded before the episode ended), ``step``; plus ``success (batch_envs,)``.
     """
@@ -108,11 +111,12 @@ def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, repla
     def one_step(carry, t):
         state, plan, since, offset, key = carry
         key, k_exp = jax.random.split(key)
-        fresh = env.expert_chunk_from_state(state, k_exp, horizon, noisy=label_noisy)  # (H, d_a)
+        fresh = env.expert_chunk_from_state(state, k_exp, horizon, noisy=False)  # (H, d_a), true state
+        label = env.expert_chunk_from_state(state, k_exp, horizon, noisy=True) if label_noisy else fresh
         replan = (t == 0) | ((t + offset) % replan_every == 0) | (since >= horizon)
         plan = jnp.where(replan, fresh, plan)
         since = jnp.where(replan, 0, since)
-        record = {"obs": state.obs, "actions": fresh, "valid": state.done < 0.5, "step": state.info["step"]}
+        record = {"obs": state.obs, "actions": label, "valid": state.done < 0.5, "step": state.info["step"]}
         state = env.step(state, plan[since])
         return (state, plan, since + 1, offset, key), record
 
@@ -262,3 +266,56 @@ def load_demos(directory: str, tasks: Sequence[str] | None = None, horizon: int 
     man = {**man, "loaded_tasks": tasks}
     return DemoSet({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(acts),
                    np.concatenate(eps), np.concatenate(steps), man)
+
+
+def make_relabel_fn(env, horizon: int):
+    """Jitted ``relabel(obs (M,...), step (M,), true_chunk (M,H,d_a)) -> (chunk, mode)``.
+
+    The expert chunker's plan from the recorded noisy observation (``Env.expert_chunk``, a pure
+    function of observation, step and mode). The episode's mode is not recorded, so both modes are
+    planned and the one closer to the recorded true-state chunk (planned with the episode's mode)
+    is taken.
+    """
+
+    def one(obs, step, true_chunk):
+        chunks = jnp.stack([env.expert_chunk(obs, step, jax.random.PRNGKey(0), horizon, mode=jnp.asarray(m, jnp.int32))
+                            for m in (0, 1)])
+        dist = jnp.mean(jnp.abs(chunks - true_chunk[None]), axis=(1, 2))
+        mode = jnp.argmin(dist)
+        return chunks[mode], mode
+
+    return jax.jit(jax.vmap(one))
+
+
+def relabel_demos(src: str, dst: str, horizon: int, tasks: Sequence[str] | None = None,
+                  batch: int = 4096, progress: Callable[[str], None] | None = None) -> dict:
+    """Copy demos ``src`` (``expert_reads="true"``) to ``dst`` with the expert chunker's labels
+    (``expert_reads="noisy"``): same observations, chunks planned from the noisy observation."""
+    import envs_mjx
+
+    man = read_manifest(src)
+    if man is None:
+        raise FileNotFoundError(f"no demo manifest in {src}")
+    tasks = list(tasks) if tasks else list(man["tasks"])
+    new = {**man, "tasks": {}, "config": {**man["config"], "expert_reads": "noisy", "dir": dst,
+                                          "relabelled_from": src}, "versions": versions()}
+    for task in tasks:
+        d = load_demos(src, [task], horizon=horizon)
+        fn = make_relabel_fn(envs_mjx.make(task, man["setting"]), horizon)
+        chunks = []
+        for i in range(0, len(d.actions), batch):
+            sl = slice(i, i + batch)
+            n = len(d.actions[sl])
+            pad = lambda x: np.concatenate([x, np.repeat(x[-1:], batch - n, 0)]) if n < batch else x
+            c, _ = fn({k: jnp.asarray(pad(v[sl])) for k, v in d.obs.items()}, jnp.asarray(pad(d.step[sl])),
+                      jnp.asarray(pad(d.actions[sl])))
+            chunks.append(np.asarray(c)[:n])
+        data = {"obs": d.obs, "actions": np.concatenate(chunks).astype(np.float32), "episode": d.episode,
+                "step": d.step, "expert_success_rate": man["tasks"][task]["expert_success_rate"],
+                "num_episodes": man["tasks"][task]["num_episodes"], "task_id": man["tasks"][task]["task_id"]}
+        new["tasks"][task] = save_task_demos(dst, task, data)
+        atomic_write_json(os.path.join(dst, MANIFEST), new)
+        if progress:
+            progress(f"{task}: relabelled {len(data['actions'])} pairs; mean |noisy - true| chunk difference "
+                     f"{np.abs(data['actions'] - d.actions).mean():.4f}")
+    return new
