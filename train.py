@@ -60,6 +60,10 @@ def _ensure_demos(cfg, log):
 
     tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
     man = demos_lib.read_manifest(cfg.demos.dir)
+    if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
+        raise ValueError(f"demos in {cfg.demos.dir} have expert_reads="
+                         f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
+                         f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
     have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon else set()
     missing = [t for t in tasks if t not in have]
     if missing:
