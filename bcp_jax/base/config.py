@@ -24,7 +24,7 @@ class ModelConfig:
     """"flow" (pi0-like flow matching) or "act" (ACT-like L1 chunk regression)."""
     horizon: int = 50
     """Prediction horizon H (actions per chunk)."""
-    width: int = 128
+    width: int = 64
     """Transformer width = context-token dim d_v."""
     heads: int = 4
     encoder_layers: int = 1
@@ -54,7 +54,7 @@ class DemoConfig:
     """Record one (observation, expert chunk) pair every this many control steps."""
     replan_every: int = 10
     """The expert re-plans from a fresh noisy observation every this many steps while collecting."""
-    expert_reads: str = "true"
+    expert_reads: str = "noisy"
     """What the recorded expert chunk is planned from: "true" (the true state) or "noisy" (the recorded
     noisy observation, i.e. imitate the expert chunker). The recorded observation is always the
     noisy one; the executed plan always comes from the true state."""
@@ -62,18 +62,18 @@ class DemoConfig:
     only_success: bool = True
     """Keep only pairs from episodes the expert finished successfully."""
     seed: int = 0
-    dir: str = "runs/demos"
+    dir: str = "runs/demos_noisy"
 
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
-    lr: float = 3e-4
+    lr: float = 1e-3
     lr_schedule: str = "cosine"
-    warmup_steps: int = 200
+    warmup_steps: int = 100
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     batch_size: int = 128
-    steps: int = 4000
+    steps: int = 1500
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +90,7 @@ class BaseTrainConfig:
     """Where the exported artifact goes; empty = ``<out_dir>/export``."""
     log_every: int = 100
     """Training steps per jitted chunk (one progress update / loss-curve point each)."""
-    checkpoint_every: int = 1000
+    checkpoint_every: int = 500
     max_to_keep: int = 2
 
     def validate(self) -> "BaseTrainConfig":
