@@ -69,29 +69,13 @@ def load_bcp_strategy(run_dir: str, greedy: bool):
     zeros = lambda *shape: np.zeros(shape, np.float32)
     params = head.init(jax.random.key(0), zeros(1, num_tokens, token_dim), zeros(1, horizon, spec["action_dim"]),
                        zeros(1, horizon, spec["velocity_dim"]))
-    like = TrainState(params, make_optimizer(config.optim).init(params), np.int32(0), jax.random.key(0))
+    like = TrainState(params, make_optimizer(config.optim).init(params), jax.numpy.zeros((), "int32"), jax.random.key(0))
     state = checkpoint.restore_latest(checkpoint.manager(run_dir), like)
     if state is None:
         raise SystemExit(f"eval.py: {run_dir} has no checkpoint yet")
     return Strategy("bcp", head=head, head_kind=config.head.kind, params=state.params,
                     temperature=config.grpo.temperature, greedy=greedy,
                     label=f"bcp{'-greedy' if greedy else ''} (step {int(state.step)})"), config
-
-
-def run_episodes(run, keys, phases, batch_size, seed):
-    """Runs `run` over all instances in fixed-size batches (one compile); numpy arrays out."""
-    import jax
-    import jax.numpy as jnp
-
-    n = len(keys)
-    chunks = []
-    for start in range(0, n, batch_size):
-        stop = min(start + batch_size, n)
-        pad = batch_size - (stop - start)
-        take = lambda a: np.concatenate([a[start:stop], np.repeat(a[stop - 1 : stop], pad, 0)]) if pad else a[start:stop]
-        out = run(jnp.asarray(take(keys)), jnp.asarray(take(phases)), jax.random.fold_in(jax.random.key(seed), start))
-        chunks.append({k: np.asarray(v)[: stop - start] for k, v in out.items()})
-    return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
 
 
 def _png(fig) -> bytes:
@@ -129,7 +113,6 @@ def main(argv=None) -> int:
     import jax
 
     import envs_mjx
-    from bcp_jax import stats
     from bcp_jax.base import load_policy
     from bcp_jax.base.demos import atomic_write_bytes, atomic_write_json
     from bcp_jax.evaluation import (
@@ -140,6 +123,7 @@ def main(argv=None) -> int:
         measure_inference_seconds,
     )
     from bcp_jax.horizons import validate_horizons
+    from envs_mjx.evaluation import gap_statistics, run_batched, wilson
 
     tasks = list(envs_mjx.list_tasks()) if args.tasks == "all" else [t.strip() for t in args.tasks.split(",")]
     for task in tasks:
@@ -169,7 +153,6 @@ def main(argv=None) -> int:
         obs1 = jax.tree_util.tree_map(lambda x: x[None], env.reset(jax.random.key(0)).obs)
         t_infer = measure_inference_seconds(policy.apply, policy.params, obs1)
         task_rows = {"inference_seconds": t_infer, "rows": []}
-        typed_keys = jax.random.wrap_key_data(keys)
         if args.phase_sweep:
             horizon = args.sweep_horizon
             phases = list(range(args.phase_step, horizon + 1, args.phase_step))
@@ -179,9 +162,9 @@ def main(argv=None) -> int:
             all_keys = np.concatenate([keys] * len(phases))
             all_phases = np.repeat(np.asarray(phases, np.int32), args.episodes)
             tic = time.time()
-            out = run_episodes(run, all_keys, all_phases, args.batch_size, args.seed)
+            out = run_batched(run, all_keys, all_phases, batch_size=args.batch_size)
             success = out["success"].reshape(len(phases), args.episodes)
-            gap = stats.gap_statistics(success, seed=args.seed)
+            gap = gap_statistics(success, seed=args.seed)
             original = float(success[-1].mean())
             task_rows.update(phases=phases, success_by_phase=success.mean(1).tolist(), original=original,
                              best_phase=phases[gap["best_index"]], worst_phase=phases[gap["worst_index"]], **gap)
@@ -195,10 +178,10 @@ def main(argv=None) -> int:
                 run = make_strategy_rollout(env, policy.apply, policy.params, strategy, candidates)
                 # no phase shift: the first chunk is the strategy's own choice
                 phases = np.full(args.episodes, strategy.horizon if strategy.kind == "fixed" else 50, np.int32)
-                out = run_episodes(run, keys, phases, args.batch_size, args.seed)
+                out = run_batched(run, keys, phases, batch_size=args.batch_size)
                 n = args.episodes
                 k = float(out["success"].sum())
-                lo, hi = stats.wilson(k, n)
+                lo, hi = wilson(k, n)
                 # sampling strategies pay for their extra samples in inference time, not calls
                 t_call = t_infer * max(1, strategy.samples)
                 row = {

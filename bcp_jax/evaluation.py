@@ -85,7 +85,7 @@ def make_strategy_rollout(
     strategy: Strategy,
     candidates: Sequence[int],
 ) -> Callable:
-    """jit of `(instance_keys (B,), phases (B,) int32, key) -> metrics dict of (B,) arrays`.
+    """jit of `(instance_keys (B,), phases (B,) int32) -> metrics dict of (B,) arrays`.
 
     `phases` shortens the first chunk (phase shift, DESIGN.md section 2); pass the strategy's own
     horizon (or 50) for none. The decisions scanned cover the episode at the shortest horizon.
@@ -106,8 +106,10 @@ def make_strategy_rollout(
         return out["actions"], features
 
     @jax.jit
-    def run(instance_keys, phases, key):
+    def run(instance_keys, phases):
         states = jax.vmap(env.reset)(instance_keys)
+        # policy noise and strategy samples: a key of the batch's own (episodes stay reproducible)
+        key = jax.random.fold_in(instance_keys[0], 1)
 
         def horizon_fn(decision_index, features, key):
             steps = _strategy_steps(strategy, features, candidates, key)

@@ -93,8 +93,10 @@ def chunked_rollout(
     batch = state.done.shape[0]
 
     def decide(carry, decision_index):
-        state, calls, executed, key = carry
-        key, plan_key, horizon_key = jax.random.split(key, 3)
+        state, calls, executed = carry
+        # Keys by decision index, so a flat per-step executor with the same planner can agree
+        # with this one exactly (envs_mjx.chunking.execute_schedule).
+        plan_key, horizon_key = jax.random.split(jax.random.fold_in(key, decision_index))
         running = state.done <= 0
         chunk, features = plan_fn(state, plan_key)
         horizon = chunk.shape[1]
@@ -110,11 +112,11 @@ def chunked_rollout(
 
         (state, executed), _ = jax.lax.scan(act, (state, executed), jnp.arange(horizon))
         calls = calls + running.astype(jnp.int32)
-        return (state, calls, executed, key), (running, steps, record)
+        return (state, calls, executed), (running, steps, record)
 
     zeros = jnp.zeros((batch,), jnp.int32)
-    (final_state, calls, executed, _), (running, steps, records) = jax.lax.scan(
-        decide, (state, zeros, zeros, key), jnp.arange(num_decisions)
+    (final_state, calls, executed), (running, steps, records) = jax.lax.scan(
+        decide, (state, zeros, zeros), jnp.arange(num_decisions)
     )
     to_batch_major = lambda x: jnp.swapaxes(x, 0, 1)
     return RolloutResult(

@@ -1,10 +1,10 @@
 """Chunk execution with per-decision horizons (DESIGN.md section 2 semantics).
 
 `execute_chunks` is generic: a planner `plan_fn(state, key) -> (H, d_a)` (one call = one
-base-policy / expert call) and a horizon rule `horizon_fn(decision_index, key) -> int`. An outer
-`lax.scan` runs decisions; an inner `lax.scan` over the H actions of the chunk applies the first
-`horizon` of them and masks the rest, and masks everything once the episode is done (if the
-episode ends inside a prefix the rest is not executed and not counted). Unbatched: `jax.vmap` it.
+base-policy / expert call) and a horizon rule `horizon_fn(decision_index, key) -> int`. It is
+`bcp_jax.rollout.chunked_rollout` (outer scan over decisions, inner scan over the H actions
+masking those past the horizon and after done) on one unbatched episode: `jax.vmap` it.
+`execute_schedule` has the same semantics as a flat scan over control steps.
 """
 
 from __future__ import annotations
@@ -36,41 +36,36 @@ def execute_chunks(
     chunk_size: int,
     max_decisions: int,
 ) -> ChunkRollout:
-    """Runs one episode as a sequence of (chunk, horizon) decisions.
+    """Runs one episode as a sequence of (chunk, horizon) decisions: `bcp_jax.rollout.chunked_rollout`
+    (the one decision scan of the project) on a batch of one.
 
     Args:
       step_fn: env step `(state, action) -> state`; must freeze the state once `state.done`.
       plan_fn: `(state, key) -> (chunk_size, d_a)` actions.
       horizon_fn: `(decision_index, key) -> int` in 1..chunk_size.
       state: the env state after reset.
-      key: PRNG key for planning and horizons.
-      chunk_size: H, static.
+      key: PRNG key for planning and horizons (decision d uses `fold_in(key, d)`).
+      chunk_size: H, static; must match the planner's chunks.
       max_decisions: static bound on decisions; enough to reach the episode's step limit.
     """
+    from bcp_jax.rollout import chunked_rollout
 
-    def decision(carry, idx):
-        state, calls, steps = carry
-        k_plan, k_h = jax.random.split(jax.random.fold_in(key, idx))
-        running = state.done <= 0
-        chunk = plan_fn(state, k_plan)
-        horizon = jnp.clip(horizon_fn(idx, k_h), 1, chunk_size)
+    add = lambda tree: jax.tree.map(lambda x: x[None], tree)
+    drop = lambda tree: jax.tree.map(lambda x: x[0], tree)
 
-        def act(s, j):
-            live = (j < horizon) & (s.done <= 0)
-            s_next = step_fn(s, chunk[j])
-            s = jax.tree.map(lambda a, b: jnp.where(live, a, b), s_next, s)
-            return s, live
+    def plan_batch(states, k):
+        chunk = plan_fn(drop(states), k)
+        if chunk.shape[0] != chunk_size:
+            raise ValueError(f"plan_fn returned a chunk of {chunk.shape[0]} actions, chunk_size is {chunk_size}")
+        return chunk[None], ()
 
-        state, live = jax.lax.scan(act, state, jnp.arange(chunk_size))
-        calls = calls + running.astype(jnp.int32)
-        steps = steps + jnp.sum(live).astype(jnp.int32)
-        return (state, calls, steps), jnp.where(running, horizon, 0).astype(jnp.int32)
+    def horizon_batch(idx, features, k):
+        del features
+        return jnp.reshape(horizon_fn(idx, k), (1,)), ()
 
-    zero = jnp.zeros((), jnp.int32)
-    (state, calls, steps), horizons = jax.lax.scan(
-        decision, (state, zero, zero), jnp.arange(max_decisions)
-    )
-    return ChunkRollout(state, state.metrics["success"], calls, steps, horizons)
+    result = chunked_rollout(jax.vmap(step_fn), plan_batch, horizon_batch, add(state), key, max_decisions)
+    horizons = jnp.where(result.decision_mask[0], result.steps_chosen[0], 0).astype(jnp.int32)
+    return ChunkRollout(drop(result.final_state), result.success[0], result.calls[0], result.executed_steps[0], horizons)
 
 
 def phase_horizon_fn(phase, horizon: int) -> Callable:

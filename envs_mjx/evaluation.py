@@ -38,17 +38,22 @@ def make_expert_rollout(env, chunk_size: int = CHUNK_SIZE):
     return jax.jit(jax.vmap(rollout))
 
 
-def run_batched(fn, keys, phases, horizons, noisy, batch_size: int):
-    """Runs `fn` over all episodes in fixed-size batches (one compile); returns numpy arrays."""
-    n = len(phases)
-    out = []
+def run_batched(fn, *arrays, batch_size: int):
+    """Runs `fn(*batch_arrays)` over all episodes in fixed-size batches (one compile).
+
+    The last batch is padded by repeating its last episode (and the padding dropped), so every
+    call has the same shapes. `fn` returns any pytree of `(batch, ...)` arrays; the result is the
+    same pytree of numpy arrays over all episodes.
+    """
+    n = len(arrays[0])
+    outputs = []
     for i in range(0, n, batch_size):
         j = min(i + batch_size, n)
         pad = batch_size - (j - i)
         sl = lambda a: np.concatenate([a[i:j], np.repeat(a[j - 1 : j], pad, 0)]) if pad else a[i:j]
-        res = fn(jnp.asarray(sl(keys)), jnp.asarray(sl(phases)), jnp.asarray(sl(horizons)), jnp.asarray(sl(noisy)))
-        out.append([np.asarray(r)[: j - i] for r in res])
-    return [np.concatenate([o[k] for o in out]) for k in range(3)]
+        result = fn(*(jnp.asarray(sl(np.asarray(a))) for a in arrays))
+        outputs.append(jax.tree.map(lambda r: np.asarray(r)[: j - i], result))
+    return jax.tree.map(lambda *parts: np.concatenate(parts), *outputs)
 
 
 def instance_keys(seed: int, n: int) -> np.ndarray:

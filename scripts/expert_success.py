@@ -41,7 +41,7 @@ def main(argv=None):
         n = args.episodes
         keys = instance_keys(args.seed, n)
         one = np.ones(n, np.int32)
-        succ, calls, steps = run_batched(fn, keys, one, one, np.full(n, args.noisy), min(args.batch_size, n))
+        succ, calls, steps = run_batched(fn, keys, one, one, np.full(n, args.noisy), batch_size=min(args.batch_size, n))
         lo, hi = (float(x) for x in wilson(float(succ.sum()), n))
         rows[task] = {"success": float(succ.mean()), "ci": [lo, hi], "episodes": n, "seconds": time.time() - t0}
         print(f"| {task} | {100*succ.mean():.1f} | [{100*lo:.1f}, {100*hi:.1f}] | {n} | {steps.mean():.0f} |", flush=True)

@@ -68,7 +68,7 @@ def main(argv=None):
             PH = np.concatenate([PH, np.ones(len(ek), np.int32)])
             HZ = np.concatenate([HZ, np.ones(len(ek), np.int32)])
             NZ = np.concatenate([NZ, np.zeros(len(ek), bool)])
-        succ, calls, steps = run_batched(fn, K, PH, HZ, NZ, args.batch_size)
+        succ, calls, steps = run_batched(fn, K, PH, HZ, NZ, batch_size=args.batch_size)
         m = len(cfgs) * n
         S = succ[:m].reshape(len(cfgs), n)
         sweep = S[: len(phases)]
