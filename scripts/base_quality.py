@@ -50,23 +50,10 @@ def make_policy_rollout(env, policy, horizon: int):
     return jax.jit(jax.vmap(rollout))
 
 
-def run_episodes(fn, keys, phases, batch):
-    out = []
-    for i in range(0, len(keys), batch):
-        k, p = keys[i:i + batch], phases[i:i + batch]
-        pad = batch - len(k)
-        if pad:
-            k = np.concatenate([k, np.repeat(k[-1:], pad, 0)])
-            p = np.concatenate([p, np.repeat(p[-1:], pad, 0)])
-        res = fn(jnp.asarray(k), jnp.asarray(p, jnp.int32))
-        out.append([np.asarray(r)[: batch - pad] for r in res])
-    return [np.concatenate([o[j] for o in out]) for j in range(3)]
-
-
 def main(argv=None) -> int:
     import envs_mjx
     from bcp_jax.base.export import load_policy
-    from envs_mjx.evaluation import gap_statistics, instance_keys, wilson
+    from envs_mjx.evaluation import gap_statistics, instance_keys, run_batched, wilson
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policies", nargs="+", default=["flow", "act"], help="shipped names or export dirs")
@@ -108,7 +95,7 @@ def main(argv=None) -> int:
                 t0 = time.time()
                 fn = make_policy_rollout(env, policy, args.horizon)
                 keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
-                succ, calls, steps = run_episodes(fn, keys, np.full(args.episodes, args.horizon), args.batch)
+                succ, calls, steps = run_batched(fn, keys, np.full(args.episodes, args.horizon, np.int32), batch_size=args.batch)
                 lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
                 row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),
                        "ci95": [lo, hi], "episodes": int(len(succ)), "calls": float(calls.mean()),
@@ -123,7 +110,7 @@ def main(argv=None) -> int:
                     n = args.phase_episodes
                     keys = instance_keys(args.seed + 1, n)
                     ph = np.asarray(args.phases)
-                    s, _, _ = run_episodes(fn, np.tile(keys, (len(ph), 1)), np.repeat(ph, n), args.batch)
+                    s, _, _ = run_batched(fn, np.tile(keys, (len(ph), 1)), np.repeat(np.asarray(ph, np.int32), n), batch_size=args.batch)
                     s = s.reshape(len(ph), n)
                     sr = s.mean(1)
                     g = gap_statistics(s)
