@@ -192,7 +192,16 @@ def cmd_bcp(args) -> int:
     history = []
     if os.path.exists(metrics_path):
         with open(metrics_path) as f:
-            history = [row for row in map(json.loads, f) if row["step"] <= int(state.step)]
+            lines = f.read().splitlines()
+        for line in lines:
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:  # a line torn by a kill mid-write
+                continue
+            if row.get("step", 0) <= int(state.step):
+                history.append(row)
+        # Keep the log consistent with the restored checkpoint: steps after it will be redone.
+        atomic_write_bytes(metrics_path, "".join(json.dumps(row) + "\n" for row in history).encode())
     tqdm.write(f"BCP on {cfg.task} ({cfg.setting}): {cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size}, "
                f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}; compiling the train step "
                f"(rollout + update in one jit) ...")
