@@ -220,9 +220,8 @@ def test_same_seed_same_numbers_and_resume(trained, demos, tmp_path):
 
 
 def test_collect_real_demos(tmp_path):
-    envs_mjx = pytest.importorskip("envs_mjx")
-    if not hasattr(envs_mjx, "make") or not envs_mjx.list_tasks():
-        pytest.skip("envs_mjx has no tasks yet")
+    import envs_mjx
+
     task = envs_mjx.list_tasks()[0]
     cfg = DemoConfig(tasks=(task,), episodes_per_task=2, batch_envs=2, record_every=25, replan_every=10,
                      only_success=False, dir=str(tmp_path))
