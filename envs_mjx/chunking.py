@@ -79,9 +79,11 @@ def phase_horizon_fn(phase, horizon: int) -> Callable:
 
 
 def max_decisions_for(episode_length: int, min_horizon: int) -> int:
-    """Decisions needed to reach the step limit when every horizon is at least `min_horizon`,
-    plus one for a short first (phase-shifted) chunk."""
-    return -(-episode_length // min_horizon) + 1
+    """Decisions needed to reach the step limit when every horizon is at least `min_horizon` and
+    the first (phase-shifted) chunk may be as short as one action."""
+    from bcp_jax.rollout import num_decisions_needed
+
+    return num_decisions_needed(episode_length, min_horizon, first_horizon=1)
 
 
 def execute_schedule(
