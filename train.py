@@ -71,10 +71,7 @@ def _ensure_demos(cfg, log):
 
         log(f"collecting demos for {missing} into {cfg.demos.dir}")
         sub = dataclasses.replace(cfg.demos, tasks=tuple(missing))
-        new = demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)
-        if man and have:  # merge with the tasks already there
-            new["tasks"] = {**man["tasks"], **new["tasks"]}
-            demos_lib.atomic_write_json(os.path.join(cfg.demos.dir, demos_lib.MANIFEST), new)
+        demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)  # merges into the manifest
     return demos_lib.load_demos(cfg.demos.dir, tasks, horizon=cfg.model.horizon)
 
 

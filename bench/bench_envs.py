@@ -2,6 +2,7 @@
 
     python bench/bench_envs.py --batch-sizes 16,64,256 --steps 50 --out bench.json
     python bench/bench_envs.py --batch-sizes 1024,4096 --out $OUT/bench.json   # on a GPU
+    python bench/bench_envs.py --batch-sizes 1024,4096 --compile-cache runs/jax_cache ...  # run twice: compile, then time
 
 Each measurement runs `--steps` control steps (4 physics substeps each) of random-ish absolute
 targets around the start pose from a batch of resets, after one warm-up (compile) run. Prints a
@@ -61,7 +62,13 @@ def main(argv=None):
     p.add_argument("--batch-sizes", default="16,64,256")
     p.add_argument("--steps", type=int, default=100, help="control steps per measurement")
     p.add_argument("--out", default="")
+    p.add_argument("--compile-cache", default="",
+                   help="persistent XLA cache dir: a first run compiles (e.g. alongside other work), a "
+                        "second run then times on a quiet machine with 'first call' = cache load")
     args = p.parse_args(argv)
+    if args.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", os.path.abspath(args.compile_cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     sizes = [int(b) for b in args.batch_sizes.split(",")]
     dev = jax.devices()[0]
     info = {"device": f"{dev.platform}:{dev.device_kind}", "cpu": platform.processor() or platform.machine(),

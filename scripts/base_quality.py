@@ -69,7 +69,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1234, help="instance seed (demos use other keys)")
     ap.add_argument("--out", default="runs/base_quality")
     ap.add_argument("--compile-cache", default="runs/jax_cache", help="persistent XLA cache ('' = off)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="run tasks in this many parallel processes (one per task; compiles are CPU-bound, so "
+                         "on a many-core GPU host 6 jobs take about the time of one task)")
     args = ap.parse_args(argv)
+    if args.jobs > 1:
+        return run_parallel(args, argv if argv is not None else sys.argv[1:])
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", os.path.abspath(args.compile_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
@@ -127,9 +132,24 @@ def main(argv=None) -> int:
                           f"SR by phase {dict(zip(ph.tolist(), np.round(sr, 2).tolist()))}", flush=True)
                     save()
 
+    lines = render_tables(results)
+    save()
+    print("\n".join(lines))
+    return 0
+
+
+def render_tables(results: dict) -> list[str]:
+    """Markdown lines: the quality table, then the phase-sweep table (if any)."""
+    args = results["args"]
+    lines = [f"| policy | task | setting | SR (E={args['horizon']}) | 95% CI | calls | steps |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for row in results["quality"]:
+        lo, hi = row["ci95"]
+        lines.append(f"| {row['policy']} | {row['task']} | {row['setting']} | {row['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+                     f"{row['calls']:.1f} | {row['steps']:.0f} |")
     if results["phase_sweep"]:
-        lines += ["", f"Phase sweep ({args.phase_policy}, {args.phase_setting}, E={args.horizon}, "
-                  f"{args.phase_episodes} paired instances per phase):", "",
+        lines += ["", f"Phase sweep ({args['phase_policy']}, {args['phase_setting']}, E={args['horizon']}, "
+                  f"{args['phase_episodes']} paired instances per phase):", "",
                   "| task | Original | Upper | Lower | Gap | held-out gap [95% CI] | best / worst phase |",
                   "| --- | --- | --- | --- | --- | --- | --- |"]
         for r in results["phase_sweep"]:
@@ -141,8 +161,65 @@ def main(argv=None) -> int:
                          f"{ho_txt} | {r['best_phase']} / {r['worst_phase']} |")
         gaps = [r["gap"] for r in results["phase_sweep"]]
         lines.append(f"\nmean gap over tasks: {np.mean(gaps):.3f}")
-    save()
+    return lines
+
+
+def run_parallel(args, argv: list[str]) -> int:
+    """One subprocess per task (at most ``args.jobs`` at a time), then one merged report."""
+    import subprocess
+
+    import envs_mjx
+
+    tasks = args.tasks or list(envs_mjx.list_tasks())
+    passthrough, skip = [], False
+    for a in argv:  # drop --jobs/--tasks/--out (and their values); the children get their own
+        if skip:
+            if a.startswith("--"):
+                skip = False
+            else:
+                continue
+        if a.split("=")[0] in ("--jobs", "--tasks", "--out"):
+            skip = "=" not in a
+            continue
+        passthrough.append(a)
+    os.makedirs(args.out, exist_ok=True)
+    running, failed = [], []
+    for task in tasks:
+        while sum(proc.poll() is None for _, proc in running) >= args.jobs:
+            time.sleep(1)
+        cmd = [sys.executable, os.path.abspath(__file__), *passthrough, "--jobs", "1", "--tasks", task,
+               "--out", os.path.join(args.out, task)]
+        log = open(os.path.join(args.out, f"{task}.log"), "w")
+        running.append((task, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)))
+        print(f"started {task} (log {log.name})", flush=True)
+    for task, proc in running:
+        if proc.wait() != 0:
+            failed.append(task)
+    merged = None
+    for task in tasks:
+        path = os.path.join(args.out, task, "base_quality.json")
+        if not os.path.isfile(path):
+            failed.append(task)
+            continue
+        with open(path) as f:
+            r = json.load(f)
+        if merged is None:
+            merged = {**r, "args": {**r["args"], "tasks": tasks, "jobs": args.jobs, "out": args.out},
+                      "quality": [], "phase_sweep": []}
+        merged["quality"] += r["quality"]
+        merged["phase_sweep"] += r["phase_sweep"]
+    if merged is None:
+        print(f"every task failed: see {args.out}/<task>.log", file=sys.stderr)
+        return 1
+    lines = render_tables(merged)
+    with open(os.path.join(args.out, "base_quality.json"), "w") as f:
+        json.dump(merged, f, indent=2, default=float)
+    with open(os.path.join(args.out, "base_quality.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if failed:
+        print(f"FAILED tasks: {sorted(set(failed))} (logs in {args.out})", file=sys.stderr)
+        return 1
     return 0
 
 

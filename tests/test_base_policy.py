@@ -230,3 +230,17 @@ def test_collect_real_demos(tmp_path):
     n = man["tasks"][task]["num_pairs"]
     assert n == d.actions.shape[0] and n >= 2 and d.actions.shape[1:] == (H, D_A)
     assert np.all(np.isfinite(d.actions)) and np.all(d.obs["task_id"] == envs_mjx.list_tasks().index(task))
+
+
+def test_manifest_merge_keeps_other_tasks(tmp_path):
+    """Collectors of different tasks into one dir (e.g. parallel processes) each add their task."""
+    import multiprocessing as mp
+
+    base = {"format": demos_lib.FORMAT, "horizon": H, "action_dim": D_A, "setting": "clean",
+            "obs_shapes": {}, "config": {}, "versions": {}}
+    with mp.get_context("spawn").Pool(3) as pool:
+        pool.starmap(demos_lib.merge_manifest_entry,
+                     [(str(tmp_path), base, f"task{i}", {"file": f"task{i}.npz"}) for i in range(6)])
+    assert sorted(demos_lib.read_manifest(str(tmp_path))["tasks"]) == [f"task{i}" for i in range(6)]
+    other = demos_lib.merge_manifest_entry(str(tmp_path), {**base, "horizon": H + 1}, "new", {"file": "new.npz"})
+    assert list(other["tasks"]) == ["new"] and other["horizon"] == H + 1  # another horizon replaces

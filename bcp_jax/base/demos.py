@@ -203,19 +203,44 @@ def save_task_demos(directory: str, task: str, data: dict) -> dict:
 
 
 def collect_demos(cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None) -> dict:
-    """Collect and save demos of every task in ``cfg.tasks`` (all tasks if empty); return the manifest."""
+    """Collect and save demos of every task in ``cfg.tasks`` (all tasks if empty); return the manifest.
+
+    Each finished task is merged into ``<cfg.dir>/manifest.json`` at once (resumable), under an
+    exclusive lock, so several processes may collect different tasks into one directory.
+    """
     import envs_mjx
 
     tasks = tuple(cfg.tasks) or tuple(envs_mjx.list_tasks())
-    manifest = {"format": FORMAT, "horizon": horizon, "action_dim": None, "setting": cfg.setting,
-                "obs_shapes": None, "tasks": {}, "config": dataclasses.asdict(cfg), "versions": versions()}
+    manifest = None
     for task in tasks:
         data = collect_task(task, cfg, horizon, progress)
-        manifest["tasks"][task] = save_task_demos(cfg.dir, task, data)
-        manifest["action_dim"] = int(data["actions"].shape[-1])
-        manifest["obs_shapes"] = {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()}
-        atomic_write_json(os.path.join(cfg.dir, MANIFEST), manifest)  # after each task: resumable
+        entry = {**save_task_demos(cfg.dir, task, data), "config": dataclasses.asdict(cfg)}
+        base = {"format": FORMAT, "horizon": horizon, "action_dim": int(data["actions"].shape[-1]),
+                "setting": cfg.setting,
+                "obs_shapes": {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()},
+                "config": dataclasses.asdict(cfg), "versions": versions()}
+        manifest = merge_manifest_entry(cfg.dir, base, task, entry)
     return manifest
+
+
+def merge_manifest_entry(directory: str, base: dict, task: str, entry: dict) -> dict:
+    """Add ``task``'s entry to ``<directory>/manifest.json`` (read-modify-write under ``flock``).
+
+    An existing manifest of another format or horizon is replaced by ``base``; otherwise its other
+    tasks are kept (the lock makes concurrent collectors of different tasks safe).
+    """
+    import fcntl
+
+    os.makedirs(directory, exist_ok=True)
+    with open(os.path.join(directory, ".manifest.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        man = read_manifest(directory)
+        if man is None or man.get("format") != FORMAT or man.get("horizon") != base["horizon"]:
+            man = {**base, "tasks": {}}
+        man = {**man, "action_dim": base["action_dim"], "obs_shapes": base["obs_shapes"],
+               "tasks": {**man["tasks"], task: entry}}
+        atomic_write_json(os.path.join(directory, MANIFEST), man)
+    return man
 
 
 def read_manifest(directory: str) -> dict | None:

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Make the shipped default base policies (bcp_jax/assets/base/{flow,act}) on one GPU:
+#   bash scripts/make_default_bases.sh [CONFIG] [extra key=value overrides for both bases]
+# 1. collects the scripted-expert demos of every task, one process per task in parallel (they
+#    merge into one demos.dir under a lock; a task already there is skipped);
+# 2. trains the flow and the ACT base side by side (they share the GPU) and exports each
+#    (jax.export, cpu + cuda) to runs/base_shipped/<kind>/export;
+# 3. with INSTALL=1, copies the exports over bcp_jax/assets/base/{flow,act}.
+# Logs: runs/base_shipped/*.log. On a 2-core CPU this takes many hours; on one H100 ~5 minutes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+CONFIG=${1:-configs/base_shipped.toml}
+shift || true
+mkdir -p runs/base_shipped
+tasks=$(python -c "import envs_mjx; print(' '.join(envs_mjx.list_tasks()))")
+pids=()
+for t in $tasks; do
+  python train.py demos --config "$CONFIG" "demos.tasks=[\"$t\"]" "$@" > "runs/base_shipped/demos_$t.log" 2>&1 &
+  pids+=($!)
+done
+for p in "${pids[@]}"; do wait "$p" || { echo "demo collection failed: see runs/base_shipped/demos_*.log"; exit 1; }; done
+tail -n 2 runs/base_shipped/demos_*.log
+python train.py base --config "$CONFIG" model.kind=flow "$@" > runs/base_shipped/flow.log 2>&1 & flow=$!
+python train.py base --config "$CONFIG" model.kind=act "$@" > runs/base_shipped/act.log 2>&1 & act=$!
+wait $flow || { echo "flow training failed: runs/base_shipped/flow.log"; tail -n 20 runs/base_shipped/flow.log; exit 1; }
+wait $act || { echo "act training failed: runs/base_shipped/act.log"; tail -n 20 runs/base_shipped/act.log; exit 1; }
+tail -n 3 runs/base_shipped/flow.log runs/base_shipped/act.log
+if [[ "${INSTALL:-0}" == 1 ]]; then
+  for k in flow act; do
+    rm -rf "bcp_jax/assets/base/$k" && cp -r "runs/base_shipped/$k/export" "bcp_jax/assets/base/$k"
+  done
+  du -sh bcp_jax/assets/base
+fi
