@@ -157,7 +157,8 @@ def render_tables(results: dict) -> list[str]:
             ho = gs.get("held_out_gap")
             ho_ci = gs.get("held_out_lo"), gs.get("held_out_hi")
             ho_txt = f"{ho:.2f} [{ho_ci[0]:.2f}, {ho_ci[1]:.2f}]" if ho is not None and None not in ho_ci else str(ho)
-            lines.append(f"| {r['task']} | {r['original']} | {r['upper']:.2f} | {r['lower']:.2f} | {r['gap']:.2f} | "
+            orig = "-" if r["original"] is None else f"{r['original']:.2f}"
+            lines.append(f"| {r['task']} | {orig} | {r['upper']:.2f} | {r['lower']:.2f} | {r['gap']:.2f} | "
                          f"{ho_txt} | {r['best_phase']} / {r['worst_phase']} |")
         gaps = [r["gap"] for r in results["phase_sweep"]]
         lines.append(f"\nmean gap over tasks: {np.mean(gaps):.3f}")

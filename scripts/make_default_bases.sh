@@ -12,7 +12,9 @@ cd "$(dirname "$0")/.."
 CONFIG=${1:-configs/base_shipped.toml}
 shift || true
 mkdir -p runs/base_shipped
-tasks=$(python -c "import envs_mjx; print(' '.join(envs_mjx.list_tasks()))")
+# (through a file: importing mujoco may print warnings on stdout)
+python -c "import envs_mjx; open('runs/base_shipped/tasks.txt', 'w').write(' '.join(envs_mjx.list_tasks()))"
+tasks=$(cat runs/base_shipped/tasks.txt)
 pids=()
 for t in $tasks; do
   python train.py demos --config "$CONFIG" "demos.tasks=[\"$t\"]" "$@" > "runs/base_shipped/demos_$t.log" 2>&1 &
