@@ -11,7 +11,7 @@ bootstrap and held-out gap intervals).
   python scripts/base_quality.py --policies runs/base/flow/export --episodes 200 --phase-episodes 200
   python scripts/base_quality.py --settings clean --phases 10 20 30 40 50 --tasks hang_ring
 
-Writes <out>/base_quality.json and <out>/base_quality.md.
+Writes <out>/base_quality.json, <out>/base_quality.md and <out>/phase_sweep.png.
 """
 from __future__ import annotations
 
@@ -72,7 +72,17 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1,
                     help="run tasks in this many parallel processes (one per task; compiles are CPU-bound, so "
                          "on a many-core GPU host 6 jobs take about the time of one task)")
+    ap.add_argument("--from-json", default="", help="only re-render the tables and the plot of this results JSON")
     args = ap.parse_args(argv)
+    if args.from_json:
+        with open(args.from_json) as f:
+            results = json.load(f)
+        out = os.path.dirname(os.path.abspath(args.from_json))
+        with open(os.path.join(out, "base_quality.md"), "w") as f:
+            f.write("\n".join(render_tables(results)) + "\n")
+        plot_phase_sweep(results, os.path.join(out, "phase_sweep.png"))
+        print("\n".join(render_tables(results)))
+        return 0
     if args.jobs > 1:
         return run_parallel(args, argv if argv is not None else sys.argv[1:])
     if args.compile_cache:
@@ -134,8 +144,36 @@ def main(argv=None) -> int:
 
     lines = render_tables(results)
     save()
+    plot_phase_sweep(results, os.path.join(args.out, "phase_sweep.png"))
     print("\n".join(lines))
     return 0
+
+
+def plot_phase_sweep(results: dict, path: str) -> None:
+    """SR against the first chunk's length phi, one line per task, with 95 % Wilson bands."""
+    if not results["phase_sweep"]:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from envs_mjx.evaluation import wilson
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in results["phase_sweep"]:
+        ph, sr, n = np.asarray(r["phases"]), np.asarray(r["sr"]), r["episodes"]
+        lo, hi = zip(*(wilson(float(p * n), n) for p in sr))
+        (line,) = ax.plot(ph, sr, marker="o", label=f"{r['task']} (gap {r['gap']:.2f})")
+        ax.fill_between(ph, lo, hi, color=line.get_color(), alpha=0.12)
+    a = results["args"]
+    ax.set(xlabel="first chunk length phi (later chunks E = %d)" % a["horizon"], ylabel="success rate",
+           title=f"phase sweep of the {a['phase_policy']} base ({a['phase_setting']}, {a['phase_episodes']} paired instances)",
+           ylim=(0, 1))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def render_tables(results: dict) -> list[str]:
@@ -215,6 +253,7 @@ def run_parallel(args, argv: list[str]) -> int:
     lines = render_tables(merged)
     with open(os.path.join(args.out, "base_quality.json"), "w") as f:
         json.dump(merged, f, indent=2, default=float)
+    plot_phase_sweep(merged, os.path.join(args.out, "phase_sweep.png"))
     with open(os.path.join(args.out, "base_quality.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))

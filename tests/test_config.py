@@ -85,3 +85,13 @@ def test_bad_file(tmp_path):
     broken.write_text("[grpo\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(BCPConfig, broken)
+
+
+def test_base_configs_load_and_base_toml_is_the_defaults():
+    from bcp_jax.base.config import BaseTrainConfig, load_base_config
+
+    assert load_base_config(str(CONFIGS / "base.toml")) == BaseTrainConfig()
+    shipped = load_base_config(str(CONFIGS / "base_shipped.toml"))
+    assert shipped.model.width == 128 and shipped.demos.expert_reads == "noisy"
+    with pytest.raises(ConfigError, match="model.kind"):
+        load_base_config(str(CONFIGS / "base.toml"), ["model.kind=diffusion"])

@@ -47,8 +47,8 @@ class DemoConfig:
 
     tasks: tuple[str, ...] = ()
     """Tasks to collect and train on; empty = every task of envs_mjx.list_tasks()."""
-    episodes_per_task: int = 64
-    batch_envs: int = 32
+    episodes_per_task: int = 128
+    batch_envs: int = 64
     """Episodes rolled out in parallel (one jit, vmapped)."""
     record_every: int = 2
     """Record one (observation, expert chunk) pair every this many control steps."""
@@ -73,7 +73,7 @@ class OptimConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     batch_size: int = 128
-    steps: int = 1500
+    steps: int = 5000
 
 
 @dataclasses.dataclass(frozen=True)
