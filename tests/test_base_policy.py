@@ -244,3 +244,17 @@ def test_manifest_merge_keeps_other_tasks(tmp_path):
     assert sorted(demos_lib.read_manifest(str(tmp_path))["tasks"]) == [f"task{i}" for i in range(6)]
     other = demos_lib.merge_manifest_entry(str(tmp_path), {**base, "horizon": H + 1}, "new", {"file": "new.npz"})
     assert list(other["tasks"]) == ["new"] and other["horizon"] == H + 1  # another horizon replaces
+
+
+@pytest.mark.parametrize("name", ["flow", "act"])
+def test_shipped_bases_load_and_run(name):
+    """A fresh clone can use the shipped defaults: checksum, manifest vs envs_mjx, output shapes."""
+    import envs_mjx
+
+    policy = load_policy(name, expect={"horizon": H, "action_dim": envs_mjx.ACTION_DIM,
+                                       "obs_shapes": envs_mjx.OBS_SPEC, "tasks": list(envs_mjx.list_tasks())})
+    obs = {k: jnp.zeros((2, *v.shape), v.dtype) for k, v in envs_mjx.OBS_SPEC.items()}
+    out = jax.jit(policy.apply)(policy.params, obs, jax.random.key(0))
+    assert out["actions"].shape == (2, H, envs_mjx.ACTION_DIM)
+    assert out["tokens"].shape == (2, policy.spec.num_tokens, policy.spec.token_dim)
+    assert all(bool(jnp.all(jnp.isfinite(v))) for v in out.values())
