@@ -21,6 +21,12 @@ import os
 import sys
 import time
 
+# XLA:CPU's multi-threaded Eigen pool has wedged here (every thread idle on a futex, the result
+# never ready) in randomized-setting policy rollouts; single-threaded Eigen avoids it (seen also in
+# PyAutoLabs/PyAutoFit#1530). It only affects the CPU backend and must be set before jax starts.
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+
 import numpy as np
 
 

@@ -23,6 +23,12 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+# XLA:CPU's multi-threaded Eigen pool has wedged here (every thread idle on a futex, the result
+# never ready) in randomized-setting policy rollouts; single-threaded Eigen avoids it (seen also in
+# PyAutoLabs/PyAutoFit#1530). It only affects the CPU backend and must be set before jax starts.
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -72,6 +78,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1,
                     help="run tasks in this many parallel processes (one per task; compiles are CPU-bound, so "
                          "on a many-core GPU host 6 jobs take about the time of one task)")
+    ap.add_argument("--task-timeout", type=float, default=0,
+                    help="run each task in its own process and kill it after this many seconds (0 = off); "
+                         "a killed task is reported as failed, the others are still merged")
     ap.add_argument("--from-json", default="", help="only re-render the tables and the plot of this results JSON")
     args = ap.parse_args(argv)
     if args.from_json:
@@ -83,7 +92,7 @@ def main(argv=None) -> int:
         plot_phase_sweep(results, os.path.join(out, "phase_sweep.png"))
         print("\n".join(render_tables(results)))
         return 0
-    if args.jobs > 1:
+    if args.jobs > 1 or args.task_timeout > 0:
         return run_parallel(args, argv if argv is not None else sys.argv[1:])
     if args.compile_cache:
         jax.config.update("jax_compilation_cache_dir", os.path.abspath(args.compile_cache))
@@ -203,6 +212,16 @@ def render_tables(results: dict) -> list[str]:
     return lines
 
 
+def _reap_overdue(running, timeout: float) -> None:
+    """Kill task processes running longer than ``timeout`` s (XLA:CPU has been seen to hang in a
+    randomized-setting rollout, every thread idle on a futex)."""
+    for task, proc, started in running:
+        if timeout > 0 and proc.poll() is None and time.time() - started > timeout:
+            print(f"{task}: killed after {timeout:.0f}s (timeout)", flush=True)
+            proc.kill()
+            proc.wait()
+
+
 def run_parallel(args, argv: list[str]) -> int:
     """One subprocess per task (at most ``args.jobs`` at a time), then one merged report."""
     import subprocess
@@ -217,22 +236,27 @@ def run_parallel(args, argv: list[str]) -> int:
                 skip = False
             else:
                 continue
-        if a.split("=")[0] in ("--jobs", "--tasks", "--out"):
+        if a.split("=")[0] in ("--jobs", "--tasks", "--out", "--task-timeout"):
             skip = "=" not in a
             continue
         passthrough.append(a)
     os.makedirs(args.out, exist_ok=True)
     running, failed = [], []
     for task in tasks:
-        while sum(proc.poll() is None for _, proc in running) >= args.jobs:
+        while sum(proc.poll() is None for _, proc, _ in running) >= args.jobs:
+            _reap_overdue(running, args.task_timeout)
             time.sleep(1)
         cmd = [sys.executable, os.path.abspath(__file__), *passthrough, "--jobs", "1", "--tasks", task,
                "--out", os.path.join(args.out, task)]
         log = open(os.path.join(args.out, f"{task}.log"), "w")
-        running.append((task, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)))
+        running.append((task, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), time.time()))
         print(f"started {task} (log {log.name})", flush=True)
-    for task, proc in running:
-        if proc.wait() != 0:
+        _reap_overdue(running, args.task_timeout)
+    while any(proc.poll() is None for _, proc, _ in running):
+        _reap_overdue(running, args.task_timeout)
+        time.sleep(1)
+    for task, proc, _ in running:
+        if proc.returncode != 0:
             failed.append(task)
     merged = None
     for task in tasks:
