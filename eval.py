@@ -21,12 +21,6 @@ import os
 import sys
 import time
 
-# XLA:CPU's multi-threaded Eigen pool has wedged here (every thread idle on a futex, the result
-# never ready) in randomized-setting policy rollouts; single-threaded Eigen avoids it (seen also in
-# PyAutoLabs/PyAutoFit#1530). It only affects the CPU backend and must be set before jax starts.
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
-
 import numpy as np
 
 
@@ -116,6 +110,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="runs/eval", help="output directory")
     args = parser.parse_args(argv)
 
+    from bcp_jax.xla_cpu import use_single_threaded_eigen
+
+    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     import jax
 
     import envs_mjx

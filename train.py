@@ -293,7 +293,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = ["bcp", *argv]
     args = build_parser().parse_args(argv)
     from bcp_jax.config import ConfigError
+    from bcp_jax.xla_cpu import use_single_threaded_eigen
 
+    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     try:
         return args.func(args)
     except ConfigError as error:  # a bad key or value: say which, without a traceback

@@ -23,12 +23,6 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# XLA:CPU's multi-threaded Eigen pool has wedged here (every thread idle on a futex, the result
-# never ready) in randomized-setting policy rollouts; single-threaded Eigen avoids it (seen also in
-# PyAutoLabs/PyAutoFit#1530). It only affects the CPU backend and must be set before jax starts.
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
-
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -57,6 +51,9 @@ def make_policy_rollout(env, policy, horizon: int):
 
 
 def main(argv=None) -> int:
+    from bcp_jax.xla_cpu import use_single_threaded_eigen
+
+    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     import envs_mjx
     from bcp_jax.base.export import load_policy
     from envs_mjx.evaluation import gap_statistics, instance_keys, run_batched, wilson
