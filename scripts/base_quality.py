@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     expect = {"horizon": 50, "action_dim": envs_mjx.ACTION_DIM, "obs_shapes": envs_mjx.OBS_SPEC}
     policies = {p: load_policy(p, expect=expect) for p in args.policies}
-    results = {"args": vars(args), "device": str(jax.devices()[0]), "quality": [], "phase_sweep": []}
+    results = {"args": vars(args), "device": str(jax.devices()[0]), "device_kind": jax.devices()[0].device_kind, "quality": [], "phase_sweep": []}
     lines = [f"| policy | task | setting | SR (E={args.horizon}) | 95% CI | calls | steps |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
 

@@ -23,6 +23,9 @@ from envs_mjx.evaluation import instance_keys, make_expert_rollout, run_batched,
 
 
 def main(argv=None):
+    from bcp_jax.xla_cpu import use_single_threaded_eigen
+
+    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=",".join(envs_mjx.list_tasks()))
     p.add_argument("--setting", default="clean", choices=sorted(envs_mjx.SETTINGS))

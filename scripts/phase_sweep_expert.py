@@ -32,6 +32,9 @@ from envs_mjx.evaluation import (  # noqa: E402
 
 
 def main(argv=None):
+    from bcp_jax.xla_cpu import use_single_threaded_eigen
+
+    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=",".join(envs_mjx.list_tasks()), help="comma-separated task names")
     p.add_argument("--setting", default="clean", choices=sorted(envs_mjx.SETTINGS))
