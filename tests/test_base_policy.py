@@ -168,6 +168,44 @@ def test_loaded_artifact_refuses_mismatch(exported):
         policy.apply({}, bad_obs, jax.random.key(0))
 
 
+def test_retarget_stablehlo_keeps_outputs(exported, demos, tmp_path):
+    """Artifacts are written for STABLEHLO_TARGET (older jax can read them); retargeting an
+    artifact to an older StableHLO keeps its outputs bit for bit."""
+    import shutil
+
+    from bcp_jax.base.export import STABLEHLO_TARGET, _version, retarget_artifact
+
+    man = json.load(open(os.path.join(exported["act"], "manifest.json")))
+    assert _version(man["stablehlo"]) <= _version(STABLEHLO_TARGET)
+    d = str(tmp_path / "act")
+    shutil.copytree(exported["act"], d)
+    obs, key = obs_batch(demos, np.arange(3)), jax.random.key(4)
+    before = load_policy(d).apply({}, obs, key)
+    man = retarget_artifact(d, "1.13.7")  # older than what this jax writes: a real re-serialization
+    assert man["stablehlo"] == "1.13.7" and man["retargeted"]["target"] == "1.13.7"
+    after = load_policy(d).apply({}, obs, key)  # sha256 updated with the blob
+    for k in before:
+        np.testing.assert_array_equal(np.asarray(after[k]), np.asarray(before[k]))
+
+
+def test_unreadable_artifact_names_both_versions(exported, tmp_path):
+    """A blob whose StableHLO this jax cannot read is refused at load time with both versions."""
+    import hashlib
+    import shutil
+
+    d = str(tmp_path / "flow")
+    shutil.copytree(exported["flow"], d)
+    exp = jax.export.deserialize(bytearray(open(os.path.join(d, "policy.jaxexport"), "rb").read()))
+    broken = dataclasses.replace(exp, mlir_module_serialized=b"ML\xefR not stablehlo")
+    blob = bytes(broken.serialize())
+    open(os.path.join(d, "policy.jaxexport"), "wb").write(blob)
+    man = json.load(open(os.path.join(d, "manifest.json")))
+    man.update(sha256=hashlib.sha256(blob).hexdigest(), versions={**man["versions"], "jax": "9.9.9"})
+    json.dump(man, open(os.path.join(d, "manifest.json"), "w"))
+    with pytest.raises(ValueError, match=r"cannot read the artifact \(exported with jax 9\.9\.9"):
+        load_policy(d)
+
+
 def test_user_policy_protocol_check():
     spec = PolicySpec(horizon=H, action_dim=D_A, velocity_dim=D_A, num_tokens=3, token_dim=8,
                       obs_shapes={"proprio": ((P,), "float32")})

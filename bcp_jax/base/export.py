@@ -6,13 +6,16 @@ Artifact = a directory with
                           "platforms", "input_signature", "sha256", "stats", "train", "versions"}``.
 The exported function takes plain arrays: ``(obs dict with leading symbolic batch "b", key_data
 uint32[2])`` and returns the plain dict ``{"actions", "velocity", "tokens"}``; it is lowered for
-``("cpu", "cuda")`` so one artifact runs on both. :func:`load_policy` returns a
+``("cpu", "cuda")`` so one artifact runs on both, and its StableHLO is written for
+``STABLEHLO_TARGET`` so that the oldest jax this project supports can read what a newer one
+exported (see :func:`retarget_stablehlo`). :func:`load_policy` returns a
 :class:`~bcp_jax.base.protocol.BasePolicy` whose ``apply(params, obs, key)`` follows the
 protocol (``params`` is ``{}`` and ignored: the weights are inside the artifact) and checks the
 manifest against what the caller expects first, refusing a mismatch with a message naming both.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -30,6 +33,47 @@ BLOB = "policy.jaxexport"
 MANIFEST = "manifest.json"
 PLATFORMS = ("cpu", "cuda")
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets", "base")
+# StableHLO version the artifacts are written for. jax writes the version of ~4 weeks before its
+# own release (jax 0.10.2: 1.15.0, and it reads up to 1.17.0), so an artifact exported by jax
+# 0.11.2 used ops jax 0.10.2 cannot read ("unregistered operation 'vhlo.custom_call_v2'") and the
+# shipped bases, made on a GPU with the newer jax, failed on a CPU install. Writing 1.15.0 keeps
+# every jax in pyproject's range (>= 0.10) able to load every artifact.
+STABLEHLO_TARGET = "1.15.0"
+
+
+def _version(v: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in v.split("."))
+
+
+def stablehlo_versions() -> dict[str, str]:
+    """``{"current", "default_target"}``: the newest StableHLO this jax reads, and what it writes."""
+    from jax._src.lib.mlir.dialects import hlo  # private: the version API has no public alias
+
+    return {"current": str(hlo.get_current_version()),
+            "default_target": str(hlo.get_version_from_compatibility_requirement(
+                hlo.StablehloCompatibilityRequirement.WEEK_4))}
+
+
+def retarget_stablehlo(exp: "jax.export.Exported", target: str = STABLEHLO_TARGET) -> tuple["jax.export.Exported", str]:
+    """Re-serialize ``exp``'s module for StableHLO ``target`` when this jax would write a newer one.
+
+    Returns ``(exported, version written)``. The module is the same program (VHLO downgrades op
+    versions; an op with no older form raises). Uses jax's private serializer, the one
+    ``jax.export`` itself calls, with another target version.
+    """
+    from jax._src import xla_bridge
+    from jax._src.interpreters import mlir
+    from jax._src.lib import _jax
+
+    if _version(stablehlo_versions()["default_target"]) <= _version(target):
+        return exp, stablehlo_versions()["default_target"]
+    with mlir.make_ir_context():
+        module = _jax.mlir.deserialize_portable_artifact(exp.mlir_module_serialized)
+        try:
+            blob = _jax.mlir.serialize_portable_artifact(module, target, xla_bridge.get_backend().serialize_with_sdy)
+        except TypeError:  # older signature without the Shardy flag
+            blob = _jax.mlir.serialize_portable_artifact(module, target)
+    return dataclasses.replace(exp, mlir_module_serialized=blob), target
 
 
 def export_policy(policy_fn, params, spec: PolicySpec, directory: str, platforms=PLATFORMS,
@@ -47,6 +91,7 @@ def export_policy(policy_fn, params, spec: PolicySpec, directory: str, platforms
     obs_struct = spec.obs_struct("b")
     key_struct = jax.ShapeDtypeStruct((2,), jnp.uint32)
     exp = jax.export.export(jax.jit(exported_fn), platforms=tuple(platforms))(obs_struct, key_struct)
+    exp, stablehlo = retarget_stablehlo(exp)
     blob = bytes(exp.serialize())
     atomic_write_bytes(os.path.join(directory, BLOB), blob)
     manifest = {
@@ -58,6 +103,7 @@ def export_policy(policy_fn, params, spec: PolicySpec, directory: str, platforms
         "output_signature": {k: ["b", *s] for k, s in spec.output_shapes().items()},
         "sha256": hashlib.sha256(blob).hexdigest(),
         "blob": BLOB,
+        "stablehlo": stablehlo,
         "versions": versions(),
         **(dict(extra) if extra else {}),
     }
@@ -106,6 +152,7 @@ def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None
     if digest != man["sha256"]:
         raise ValueError(f"{directory}: blob sha256 {digest} does not match the manifest's {man['sha256']}")
     exp = jax.export.deserialize(bytearray(blob))
+    _check_readable(exp, man, directory)
     obs_keys = tuple(spec.obs_shapes)
 
     def apply(params, obs, key):
@@ -116,6 +163,39 @@ def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None
         return dict(exp.call({k: obs[k] for k in obs_keys}, key_data))
 
     return BasePolicy(apply, {}, spec)
+
+
+def _check_readable(exp, man: dict, directory: str) -> None:
+    """Refuse, at load time and with both versions named, an artifact this jax cannot read (the
+    module is otherwise only deserialized at the first call, deep inside a trace)."""
+    from jax._src.interpreters import mlir
+    from jax._src.lib import _jax
+
+    try:
+        with mlir.make_ir_context():
+            _jax.mlir.deserialize_portable_artifact(exp.mlir_module_serialized)
+    except Exception as error:  # noqa: BLE001 - jaxlib raises a bare RuntimeError/ValueError
+        made = man.get("versions", {}).get("jax", "?")
+        raise ValueError(
+            f"{directory}: this jax ({jax.__version__}, StableHLO <= {stablehlo_versions()['current']}) cannot "
+            f"read the artifact (exported with jax {made}, StableHLO {man.get('stablehlo', 'unrecorded')}): "
+            f"{str(error).splitlines()[-1] if str(error) else type(error).__name__}. Upgrade jax, or re-export it "
+            f"for StableHLO {STABLEHLO_TARGET} with `python scripts/retarget_base.py {directory}` under the "
+            f"jax that made it.") from error
+
+
+def retarget_artifact(directory: str, target: str = STABLEHLO_TARGET) -> dict:
+    """Rewrite an exported artifact's blob for StableHLO ``target`` in place (manifest updated)."""
+    man = read_policy_manifest(directory)
+    with open(os.path.join(directory, man.get("blob", BLOB)), "rb") as f:
+        exp = jax.export.deserialize(bytearray(f.read()))
+    exp, written = retarget_stablehlo(exp, target)
+    blob = bytes(exp.serialize())
+    atomic_write_bytes(os.path.join(directory, man.get("blob", BLOB)), blob)
+    man = {**man, "sha256": hashlib.sha256(blob).hexdigest(), "stablehlo": written,
+           "retargeted": {"target": target, "versions": versions()}}
+    atomic_write_json(os.path.join(directory, MANIFEST), man)
+    return man
 
 
 def manifest_stats(man: dict) -> dict[str, np.ndarray]:
