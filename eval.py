@@ -110,9 +110,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="runs/eval", help="output directory")
     args = parser.parse_args(argv)
 
-    from bcp_jax.xla_cpu import use_single_threaded_eigen
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
 
-    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
+    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
     import jax
 
     import envs_mjx

@@ -29,6 +29,8 @@ import sys
 import time
 from typing import Sequence
 
+from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+
 
 def _plot_loss(history: list[dict], path: str, title: str) -> None:
     import matplotlib
@@ -79,6 +81,7 @@ def cmd_demos(args) -> int:
     from bcp_jax.base.config import load_base_config
 
     cfg = load_base_config(args.config, args.overrides)
+    avoid_cpu_lapack_deadlock(cfg.demos.setting == "randomized")  # before the first computation
     if args.relabel_from:
         from bcp_jax.base.demos import relabel_demos
 
@@ -98,6 +101,7 @@ def cmd_base(args) -> int:
     from bcp_jax.base.trainer import export_trained, train_base
 
     cfg = load_base_config(args.config, args.overrides)  # validated before anything compiles
+    avoid_cpu_lapack_deadlock(cfg.demos.setting == "randomized")
     t0 = time.time()
     demos = _ensure_demos(cfg, tqdm.write)
     tqdm.write(f"demos: {demos.actions.shape[0]} pairs, tasks {demos.manifest['loaded_tasks']} "
@@ -166,6 +170,7 @@ def cmd_bcp(args) -> int:
     from bcp_jax.trainer import make_train_step
 
     cfg = load_config(BCPConfig, args.config, args.overrides)  # validated before anything compiles
+    avoid_cpu_lapack_deadlock(cfg.setting == "randomized")
     if cfg.task not in envs_mjx.list_tasks():
         raise ConfigError(f"task={cfg.task!r} is not allowed; allowed: {', '.join(envs_mjx.list_tasks())}")
     t0 = time.time()
@@ -293,9 +298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = ["bcp", *argv]
     args = build_parser().parse_args(argv)
     from bcp_jax.config import ConfigError
-    from bcp_jax.xla_cpu import use_single_threaded_eigen
 
-    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     try:
         return args.func(args)
     except ConfigError as error:  # a bad key or value: say which, without a traceback

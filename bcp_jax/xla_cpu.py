@@ -1,10 +1,21 @@
-"""One XLA:CPU setting the command-line entry points apply before their first computation.
+"""Work around a deadlock of jaxlib 0.10.x's CPU backend in randomized-setting MJX rollouts.
 
-XLA:CPU's multi-threaded Eigen pool has wedged in randomized-setting policy rollouts (every XLA
-thread idle on a futex, the main thread in BlockUntilReady, the result never ready; the same
-symptom and cure in PyAutoLabs/PyAutoFit#1530). Single-threaded Eigen avoids it. The flag only
-affects the CPU backend; XLA reads ``XLA_FLAGS`` when the first backend starts, so setting it after
-``import jax`` is enough as long as nothing has been computed yet (checked with ``--xla_dump_to``).
+Symptom: a batched rollout never returns; the main thread waits in ``BlockUntilReady`` and every
+XLA:CPU worker is parked. Cause (gdb stacks): jaxlib 0.10's batched CPU Cholesky
+(``lapack_spotrf_ffi``, from MJX's dense mass-matrix factorisation and Newton solver) splits a
+large batch into chunks, queues them on the same XLA:CPU thread pool and waits for them
+(``jax::ParallelBatchMap`` -> ``absl::BlockingCounter::Wait``). When XLA runs several such calls
+at once, each holds a pool thread while waiting for chunks no free thread can run. It needs big
+enough factorisations: the randomized setting's distractor cubes double ``nv`` (12 -> 24) and its
+per-env mass/friction lets the calls run concurrently; batch 64 hangs on 2 cores, 32 does not; the
+clean setting has never hung. A pure-JAX reproducer (no MJX): several independent
+``jax.scipy.linalg.cho_factor`` calls on ``(256, 24, 24)`` batches in one jit. A public write-up
+of the same stack (PyAutoLabs/PyAutoHeart) reports the parallel path off in open-source jaxlib
+>= 0.11.1.
+
+Workaround: one thread in XLA:CPU's pool (``PJRT_NPROC=1``), which the pool reads when the CPU
+backend starts; same results (checked: identical rollouts), fewer cores for XLA. The often-cited
+``--xla_cpu_multi_thread_eigen=false`` (PyAutoFit#1530) does not help here: tried, still hangs.
 """
 
 from __future__ import annotations
@@ -12,25 +23,33 @@ from __future__ import annotations
 import os
 import warnings
 
-FLAG = "--xla_cpu_multi_thread_eigen=false"
+ENV = "PJRT_NPROC"
 
 
-def use_single_threaded_eigen() -> bool:
-    """Append ``FLAG`` to ``XLA_FLAGS`` unless the user set the option already.
+def _affected_jaxlib() -> bool:
+    import jaxlib
 
-    Returns True when the flag is (now) in effect for this process, False when it came too late
-    (a backend already started: then it warns) or the user chose a value themselves.
+    version = tuple(int(x) for x in jaxlib.__version__.split(".")[:3] if x.isdigit())
+    return (0, 10, 0) <= version < (0, 11, 1)
+
+
+def avoid_cpu_lapack_deadlock(needed: bool = True) -> bool:
+    """Give XLA:CPU one pool thread when ``needed`` (a randomized-setting rollout will run) and
+    this jaxlib has the deadlock; call before the first computation. A ``PJRT_NPROC`` the user
+    set is kept. Returns True when the workaround is (now) in effect.
     """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" in flags:
-        return FLAG in flags.split()
+    if not needed or not _affected_jaxlib():
+        return False
+    if ENV in os.environ:
+        return os.environ[ENV] == "1"
     try:  # private, hence guarded: without it we cannot tell "too late" apart, so just set it
         from jax._src.xla_bridge import backends_are_initialized
     except ImportError:  # pragma: no cover - depends on the jax version
         backends_are_initialized = None
     if backends_are_initialized is not None and backends_are_initialized():
-        warnings.warn(f"{FLAG} not applied: a JAX backend already started; set XLA_FLAGS before running",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(f"{ENV}=1 not applied: a JAX backend already started; randomized-setting rollouts on "
+                      f"the CPU may deadlock (bcp_jax/xla_cpu.py); set {ENV}=1 before running", RuntimeWarning,
+                      stacklevel=2)
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {FLAG}".strip()
+    os.environ[ENV] = "1"
     return True

@@ -51,9 +51,6 @@ def make_policy_rollout(env, policy, horizon: int):
 
 
 def main(argv=None) -> int:
-    from bcp_jax.xla_cpu import use_single_threaded_eigen
-
-    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     import envs_mjx
     from bcp_jax.base.export import load_policy
     from envs_mjx.evaluation import gap_statistics, instance_keys, run_batched, wilson
@@ -80,6 +77,9 @@ def main(argv=None) -> int:
                          "a killed task is reported as failed, the others are still merged")
     ap.add_argument("--from-json", default="", help="only re-render the tables and the plot of this results JSON")
     args = ap.parse_args(argv)
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+
+    avoid_cpu_lapack_deadlock("randomized" in args.settings or args.phase_setting == "randomized")
     if args.from_json:
         with open(args.from_json) as f:
             results = json.load(f)

@@ -23,9 +23,6 @@ from envs_mjx.evaluation import instance_keys, make_expert_rollout, run_batched,
 
 
 def main(argv=None):
-    from bcp_jax.xla_cpu import use_single_threaded_eigen
-
-    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=",".join(envs_mjx.list_tasks()))
     p.add_argument("--setting", default="clean", choices=sorted(envs_mjx.SETTINGS))
@@ -35,6 +32,9 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+
+    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
     rows = {}
     print(f"| task | success % | 95% Wilson | episodes | mean steps |\n|---|---|---|---|---|")
     for task in args.tasks.split(","):

@@ -32,9 +32,6 @@ from envs_mjx.evaluation import (  # noqa: E402
 
 
 def main(argv=None):
-    from bcp_jax.xla_cpu import use_single_threaded_eigen
-
-    use_single_threaded_eigen()  # before the first computation (see bcp_jax/xla_cpu.py)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default=",".join(envs_mjx.list_tasks()), help="comma-separated task names")
     p.add_argument("--setting", default="clean", choices=sorted(envs_mjx.SETTINGS))
@@ -47,6 +44,9 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="", help="JSON file for all numbers")
     args = p.parse_args(argv)
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+
+    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
 
     E = args.max_phase
     phases = list(range(args.phase_step, E + 1, args.phase_step))

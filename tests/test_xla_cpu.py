@@ -1,34 +1,69 @@
-"""bcp_jax.xla_cpu: the single-threaded-Eigen flag is applied before the first computation and
-refused (with a warning) after it; run in subprocesses so this test process's backend is untouched."""
+"""bcp_jax.xla_cpu: the XLA:CPU pool workaround for jaxlib 0.10's batched-Cholesky deadlock is
+applied before the first computation, refused (with a warning) after it, keeps a user's choice,
+and with it the pure-JAX deadlock pattern (concurrent batched cho_factor calls) finishes. Each
+case runs in a subprocess so this test process's backend is untouched."""
 import os
 import subprocess
 import sys
 
-SCRIPT = """
+import pytest
+
+APPLY = """
 import os, warnings, jax, jax.numpy as jnp
-from bcp_jax.xla_cpu import FLAG, use_single_threaded_eigen
-assert use_single_threaded_eigen() is True and FLAG in os.environ["XLA_FLAGS"].split()
-assert use_single_threaded_eigen() is True  # idempotent
-float(jnp.ones(2).sum())                     # the backend starts with the flag
-os.environ["XLA_FLAGS"] = ""
-with warnings.catch_warnings(record=True) as caught:
-    warnings.simplefilter("always")
-    assert use_single_threaded_eigen() is False
-assert any("already started" in str(w.message) for w in caught), caught
+from bcp_jax.xla_cpu import ENV, _affected_jaxlib, avoid_cpu_lapack_deadlock as avoid
+assert avoid(False) is False and ENV not in os.environ       # not needed: nothing changes
+assert avoid(True) is _affected_jaxlib()
+if _affected_jaxlib():
+    assert os.environ[ENV] == "1"
+    float(jnp.ones(2).sum())                                  # the backend starts with it
+    del os.environ[ENV]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert avoid(True) is False
+    assert any("already started" in str(w.message) for w in caught), caught
+print("ok")
+"""
+
+# Several independent batched Cholesky factorisations (lapack potrf) in one jit: on jaxlib 0.10 with a
+# multi-threaded XLA:CPU pool this pattern deadlocks (bcp_jax/xla_cpu.py); with the workaround
+# it must finish.
+CHOLESKY = """
+import numpy as np, jax, jax.numpy as jnp
+from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+avoid_cpu_lapack_deadlock(True)
+rng = np.random.default_rng(0)
+a = rng.standard_normal((16, 256, 24, 24)).astype(np.float32)
+mats = [jnp.asarray(m @ m.transpose(0, 2, 1) + 24 * np.eye(24, dtype=np.float32)) for m in a]
+f = jax.jit(lambda *ms: [jnp.tril(jax.scipy.linalg.cho_factor(m, lower=True)[0]) for m in ms])
+for _ in range(3):
+    out = jax.block_until_ready(f(*mats))
+np.testing.assert_allclose(np.asarray(out[0][0] @ out[0][0].T), np.asarray(mats[0][0]), rtol=1e-4, atol=1e-3)
 print("ok")
 """
 
 
-def test_flag_applied_before_backend_and_refused_after():
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=120)
+def _run(code, **env):
+    base = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"}
+    return subprocess.run([sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True, timeout=300)
+
+
+def test_workaround_applied_before_backend_and_refused_after():
+    out = _run(APPLY)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("ok")
 
 
 def test_user_choice_is_kept():
-    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}
-    code = "from bcp_jax.xla_cpu import use_single_threaded_eigen as f; import os; assert f() is False; print(os.environ['XLA_FLAGS'])"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    out = _run("from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock as f; import os; "
+               "r = f(True); print(r, os.environ['PJRT_NPROC'])", PJRT_NPROC="2")
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "--xla_cpu_multi_thread_eigen=true"
+    assert out.stdout.split() == ["False", "2"]
+
+
+def test_concurrent_batched_cholesky_finishes_with_workaround():
+    try:
+        out = _run(CHOLESKY)
+    except subprocess.TimeoutExpired:
+        pytest.fail("concurrent batched Cholesky did not finish in 300 s with the workaround")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
