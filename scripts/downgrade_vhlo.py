@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import os
 import re
 import subprocess
@@ -33,13 +32,9 @@ def downgrade(directory: str, iree_opt: str) -> int:
     from jax._src.interpreters import mlir
     from jax._src.lib import _jax
 
-    from bcp_jax.base.demos import atomic_write_bytes, atomic_write_json, versions
-    from bcp_jax.base.export import STABLEHLO_TARGET, read_policy_manifest
+    from bcp_jax.base.export import STABLEHLO_TARGET, read_exported, replace_exported, serialize_stablehlo
 
-    man = read_policy_manifest(directory)
-    blob_path = os.path.join(directory, man["blob"])
-    with open(blob_path, "rb") as f:
-        exp = jax.export.deserialize(bytearray(f.read()))
+    exp, _ = read_exported(directory)
     with tempfile.TemporaryDirectory() as tmp:
         src, txt = os.path.join(tmp, "module.mlirbc"), os.path.join(tmp, "module.mlir")
         with open(src, "wb") as f:
@@ -52,18 +47,12 @@ def downgrade(directory: str, iree_opt: str) -> int:
     text, empty = re.subn(r", result_tilings = #vhlo\.array_v1<\[\]>", "", text)
     if empty != calls or "result_tilings" in text:
         raise SystemExit(f"{directory}: {calls} custom_call_v2 but {empty} empty result_tilings: not the same op as v1")
-    try:
-        blob = _jax.mlir.serialize_portable_artifact(text, STABLEHLO_TARGET, False)
-    except TypeError:  # older signature without the Shardy flag
-        blob = _jax.mlir.serialize_portable_artifact(text, STABLEHLO_TARGET)
+    blob = serialize_stablehlo(text, STABLEHLO_TARGET, with_sdy=False)  # the module has no Shardy ops
     with mlir.make_ir_context():
         _jax.mlir.deserialize_portable_artifact(blob)  # this jax reads it back
-    new = bytes(dataclasses.replace(exp, mlir_module_serialized=blob).serialize())
-    atomic_write_bytes(blob_path, new)
-    man = {**man, "sha256": hashlib.sha256(new).hexdigest(), "stablehlo": STABLEHLO_TARGET,
-           "retargeted": {"target": STABLEHLO_TARGET, "versions": versions(),
-                          "how": f"scripts/downgrade_vhlo.py: {calls} vhlo.custom_call_v2 -> v1 (empty result_tilings)"}}
-    atomic_write_json(os.path.join(directory, "manifest.json"), man)
+    man = replace_exported(directory, dataclasses.replace(exp, mlir_module_serialized=blob), STABLEHLO_TARGET,
+                           target=STABLEHLO_TARGET,
+                           how=f"scripts/downgrade_vhlo.py: {calls} vhlo.custom_call_v2 -> v1 (empty result_tilings)")
     print(f"{directory}: {calls} custom_call_v2 -> v1, StableHLO {STABLEHLO_TARGET}, sha256 {man['sha256'][:12]}")
     return calls
 

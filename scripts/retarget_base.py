@@ -37,7 +37,7 @@ def outputs(exp, spec, device):
 
 
 def main(argv=None) -> int:
-    from bcp_jax.base.export import BLOB, STABLEHLO_TARGET, read_policy_manifest, retarget_artifact, stablehlo_versions
+    from bcp_jax.base.export import STABLEHLO_TARGET, read_exported, retarget_artifact, stablehlo_versions
     from bcp_jax.base.protocol import PolicySpec
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -47,14 +47,11 @@ def main(argv=None) -> int:
     print(f"jax {jax.__version__}, StableHLO {stablehlo_versions()}, target {args.target}")
     devices = [jax.devices("cpu")[0]] + [d for d in jax.devices() if d.platform != "cpu"][:1]
     for directory in args.dirs:
-        man = read_policy_manifest(directory)
+        before, man = read_exported(directory)
         spec = PolicySpec.from_dict(man["spec"])
-        with open(os.path.join(directory, man.get("blob", BLOB)), "rb") as f:
-            before = jax.export.deserialize(bytearray(f.read()))
         ref = {d.platform: outputs(before, spec, d) for d in devices}
         man = retarget_artifact(directory, args.target)
-        with open(os.path.join(directory, man["blob"]), "rb") as f:
-            after = jax.export.deserialize(bytearray(f.read()))
+        after, _ = read_exported(directory)
         for d in devices:
             new = outputs(after, spec, d)
             diff = max(float(np.max(np.abs(new[k] - ref[d.platform][k]))) for k in new)

@@ -54,14 +54,29 @@ def stablehlo_versions() -> dict[str, str]:
                 hlo.StablehloCompatibilityRequirement.WEEK_4))}
 
 
+def serialize_stablehlo(module, target: str, with_sdy: bool | None = None) -> bytes:
+    """Portable-artifact bytes of ``module`` (an ``ir.Module`` or its text) for StableHLO ``target``.
+
+    jax's private serializer, the one ``jax.export`` itself calls, with another target version;
+    ``with_sdy`` defaults to the backend's choice, as in ``jax.export``.
+    """
+    from jax._src import xla_bridge
+    from jax._src.lib import _jax
+
+    if with_sdy is None:
+        with_sdy = xla_bridge.get_backend().serialize_with_sdy
+    try:
+        return _jax.mlir.serialize_portable_artifact(module, target, with_sdy)
+    except TypeError:  # older signature without the Shardy flag
+        return _jax.mlir.serialize_portable_artifact(module, target)
+
+
 def retarget_stablehlo(exp: "jax.export.Exported", target: str = STABLEHLO_TARGET) -> tuple["jax.export.Exported", str]:
     """Re-serialize ``exp``'s module for StableHLO ``target`` when this jax would write a newer one.
 
     Returns ``(exported, version written)``. The module is the same program (VHLO downgrades op
-    versions; an op with no older form raises). Uses jax's private serializer, the one
-    ``jax.export`` itself calls, with another target version.
+    versions; an op with no older form raises).
     """
-    from jax._src import xla_bridge
     from jax._src.interpreters import mlir
     from jax._src.lib import _jax
 
@@ -69,10 +84,7 @@ def retarget_stablehlo(exp: "jax.export.Exported", target: str = STABLEHLO_TARGE
         return exp, stablehlo_versions()["default_target"]
     with mlir.make_ir_context():
         module = _jax.mlir.deserialize_portable_artifact(exp.mlir_module_serialized)
-        try:
-            blob = _jax.mlir.serialize_portable_artifact(module, target, xla_bridge.get_backend().serialize_with_sdy)
-        except TypeError:  # older signature without the Shardy flag
-            blob = _jax.mlir.serialize_portable_artifact(module, target)
+        blob = serialize_stablehlo(module, target)
     return dataclasses.replace(exp, mlir_module_serialized=blob), target
 
 
@@ -146,12 +158,7 @@ def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None
     spec = PolicySpec.from_dict(man["spec"])
     if expect is not None:
         check_spec_matches(spec, expect, what=f"exported base policy {directory}")
-    with open(os.path.join(directory, man.get("blob", BLOB)), "rb") as f:
-        blob = f.read()
-    digest = hashlib.sha256(blob).hexdigest()
-    if digest != man["sha256"]:
-        raise ValueError(f"{directory}: blob sha256 {digest} does not match the manifest's {man['sha256']}")
-    exp = jax.export.deserialize(bytearray(blob))
+    exp, man = read_exported(directory)
     _check_readable(exp, man, directory)
     obs_keys = tuple(spec.obs_shapes)
 
@@ -184,18 +191,35 @@ def _check_readable(exp, man: dict, directory: str) -> None:
             f"jax that made it.") from error
 
 
-def retarget_artifact(directory: str, target: str = STABLEHLO_TARGET) -> dict:
-    """Rewrite an exported artifact's blob for StableHLO ``target`` in place (manifest updated)."""
+def read_exported(directory: str) -> tuple["jax.export.Exported", dict]:
+    """The artifact's ``Exported`` and its manifest, after checking the blob's sha256 (its module
+    is not deserialized yet: see ``_check_readable``)."""
     man = read_policy_manifest(directory)
     with open(os.path.join(directory, man.get("blob", BLOB)), "rb") as f:
-        exp = jax.export.deserialize(bytearray(f.read()))
-    exp, written = retarget_stablehlo(exp, target)
+        blob = f.read()
+    digest = hashlib.sha256(blob).hexdigest()
+    if digest != man["sha256"]:
+        raise ValueError(f"{directory}: blob sha256 {digest} does not match the manifest's {man['sha256']}")
+    return jax.export.deserialize(bytearray(blob)), man
+
+
+def replace_exported(directory: str, exp: "jax.export.Exported", stablehlo: str, **retargeted) -> dict:
+    """Write ``exp`` over the artifact's blob, with its sha256, StableHLO version and how
+    (``retargeted``) in the manifest; return the manifest."""
+    man = read_policy_manifest(directory)
     blob = bytes(exp.serialize())
     atomic_write_bytes(os.path.join(directory, man.get("blob", BLOB)), blob)
-    man = {**man, "sha256": hashlib.sha256(blob).hexdigest(), "stablehlo": written,
-           "retargeted": {"target": target, "versions": versions()}}
+    man = {**man, "sha256": hashlib.sha256(blob).hexdigest(), "stablehlo": stablehlo,
+           "retargeted": {**retargeted, "versions": versions()}}
     atomic_write_json(os.path.join(directory, MANIFEST), man)
     return man
+
+
+def retarget_artifact(directory: str, target: str = STABLEHLO_TARGET) -> dict:
+    """Rewrite an exported artifact's blob for StableHLO ``target`` in place (manifest updated)."""
+    exp, _ = read_exported(directory)
+    exp, written = retarget_stablehlo(exp, target)
+    return replace_exported(directory, exp, written, target=target)
 
 
 def manifest_stats(man: dict) -> dict[str, np.ndarray]:
