@@ -80,8 +80,9 @@ def retarget_stablehlo(exp: "jax.export.Exported", target: str = STABLEHLO_TARGE
     from jax._src.interpreters import mlir
     from jax._src.lib import _jax
 
-    if _version(stablehlo_versions()["default_target"]) <= _version(target):
-        return exp, stablehlo_versions()["default_target"]
+    default_target = stablehlo_versions()["default_target"]
+    if _version(default_target) <= _version(target):
+        return exp, default_target
     with mlir.make_ir_context():
         module = _jax.mlir.deserialize_portable_artifact(exp.mlir_module_serialized)
         blob = serialize_stablehlo(module, target)
