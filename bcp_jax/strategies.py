@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def snap_to_candidates(cut: jax.Array, candidates: Sequence[int]) -> jax.Array:
@@ -84,6 +85,8 @@ def _bernoulli_entropy(p: jax.Array) -> jax.Array:
 def aac_horizon(
     samples: jax.Array,
     alpha: float = 3.0,
+    *,
+    action_scale: jax.Array | np.ndarray | Sequence[float],
     gripper_dim: int | None = -1,
     gripper_threshold: float = 0.5,
     ridge: float = 1e-6,
@@ -98,16 +101,33 @@ def aac_horizon(
     Executes min(H, max(h_e, h_m)) actions of sample 0 — not snapped to candidates (AAC picks
     any length).
 
-    samples `(B, K, H, d_a)` -> `(B,)` int32. `alpha` is in action units (here metres and radians).
+    The displacement is measured on actions normalised per dimension: ||(a_{t+1} - a_t) / s||
+    over the continuous dims, with `action_scale` s `(d_a,)` the per-dimension std of the demo
+    actions the base policy was trained on (`bcp_jax.base.action_scale(policy)`, the base's own
+    `stats["action_std"]`), so `alpha` is in units of that std and mixes metres and radians on
+    an equal footing. (Raw absolute targets in metres made alpha = 3 all but unreachable: a
+    chunk moves some centimetres.) A gripper switch adds 1 as before; the gripper's entry of s
+    is unused. `action_scale = ones(d_a)` gives the raw-unit floor. The entropy term is left in
+    raw units: a per-dimension scale shifts every H_t by the same constant, so h_e does not
+    change (up to the ridge).
+
+    samples `(B, K, H, d_a)`, action_scale `(d_a,)` -> `(B,)` int32.
     """
     horizon, dim = samples.shape[2], samples.shape[3]
+    scale = jnp.asarray(action_scale, jnp.float32)
+    if scale.shape != (dim,):
+        raise ValueError(f"action_scale has shape {scale.shape}, expected ({dim},) (one std per action dim)")
+    if not isinstance(scale, jax.core.Tracer) and not bool(jnp.all(scale > 0)):
+        raise ValueError(f"action_scale must be positive; got {np.asarray(scale).tolist()}")
     if gripper_dim is not None:
         gripper_dim = gripper_dim % dim
-        continuous = samples[..., [i for i in range(dim) if i != gripper_dim]]
+        keep = [i for i in range(dim) if i != gripper_dim]
+        continuous = samples[..., keep]
+        continuous_scale = scale[jnp.asarray(keep)]
         closed = (samples[..., gripper_dim] > gripper_threshold).astype(jnp.float32)  # (B, K, H)
         entropy = _gaussian_entropy(continuous, ridge) + _bernoulli_entropy(jnp.mean(closed, axis=1))
     else:
-        continuous = samples
+        continuous, continuous_scale = samples, scale
         entropy = _gaussian_entropy(samples, ridge)
     prefix_mean = jnp.cumsum(entropy, axis=-1) / jnp.arange(1, horizon + 1)  # Ebar(h), h = 1..H
     increase = prefix_mean[:, 1:] - prefix_mean[:, :-1]  # Ebar(h+1) - Ebar(h), h = 1..H-1
@@ -116,10 +136,22 @@ def aac_horizon(
     h_entropy = h_values[jnp.argmax(increase, axis=-1)]
 
     first = samples[:, 0]
-    displacement = jnp.linalg.norm(jnp.diff(continuous[:, 0], axis=1), axis=-1)  # (B, H-1)
+    steps = jnp.diff(continuous[:, 0], axis=1) / continuous_scale  # (B, H-1, d_c), in stds
+    displacement = jnp.linalg.norm(steps, axis=-1)  # (B, H-1)
     if gripper_dim is not None:
         switches = jnp.abs(jnp.diff((first[..., gripper_dim] > gripper_threshold).astype(jnp.float32), axis=1))
         displacement = displacement + switches
     cumulative = jnp.cumsum(displacement, axis=-1)  # after h = 2..H actions
     h_movement = _first_true(cumulative > alpha, horizon - 1) + 2
     return jnp.minimum(horizon, jnp.maximum(h_entropy, h_movement)).astype(jnp.int32)
+
+
+# Strategies that read extra chunk samples drawn with other noise: on a deterministic base (ACT
+# ignores its key) every sample is the same chunk, so they measure nothing and reduce to a fixed
+# rule; tables mark them "n/a" there (see `bcp_jax.base.is_stochastic`).
+SAMPLING_STRATEGIES = ("uncertainty", "aac")
+
+
+def needs_stochastic_base(kind: str) -> bool:
+    """Whether the strategy `kind` (an `evaluation.STRATEGY_NAMES` entry) needs a base that samples."""
+    return kind in SAMPLING_STRATEGIES

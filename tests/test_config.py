@@ -36,6 +36,33 @@ def test_every_shipped_config_loads_and_differs_from_default(path):
     assert config != BCPConfig()
 
 
+ABLATION_FILES = sorted((CONFIGS / "ablations").glob("*.toml"))
+
+# Paper Table 5 (Hanging Mug ablation; runtime in Table 7): row -> (file, head.kind, reward.kind).
+TABLE_5 = {
+    "RL (Softmax Head)": (CONFIGS / "ablations" / "softmax_head.toml", "softmax", "success"),
+    "RL (BC Head)": (CONFIGS / "ablations" / "success_reward.toml", "bernoulli", "success"),
+    "RL (BC Head) + RER": (CONFIGS / "default.toml", "bernoulli", "rer"),
+}
+
+
+@pytest.mark.parametrize("path", ABLATION_FILES, ids=lambda p: p.stem)
+def test_every_ablation_loads_and_names_its_table(path):
+    config = load_config(BCPConfig, path)
+    assert config.out_dir != BCPConfig().out_dir  # each ablation writes its own run directory
+    assert path.read_text().startswith("# Paper Table"), f"{path.name}: first line must name its paper table"
+
+
+def test_table_5_trio_is_three_configs_one_change_apart():
+    configs = {row: load_config(BCPConfig, path) for row, (path, _, _) in TABLE_5.items()}
+    for row, (path, head_kind, reward_kind) in TABLE_5.items():
+        assert (configs[row].head.kind, configs[row].reward.kind) == (head_kind, reward_kind), (row, path.name)
+    softmax, bernoulli, rer = configs.values()
+    # each step of the table changes exactly one thing (plus the run directory)
+    assert dataclasses.replace(softmax, head=bernoulli.head, out_dir=bernoulli.out_dir) == bernoulli
+    assert dataclasses.replace(bernoulli, reward=rer.reward, out_dir=rer.out_dir) == rer
+
+
 def test_overrides_are_typed():
     config = load_config(
         BCPConfig,

@@ -3,11 +3,15 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
+from bcp_jax.base import BasePolicy, PolicySpec, action_scale, is_stochastic, read_policy_manifest
 from bcp_jax.strategies import (
+    SAMPLING_STRATEGIES,
     aac_horizon,
     action_trigger_horizon,
     fixed_horizon,
+    needs_stochastic_base,
     random_horizon,
     snap_to_candidates,
     uncertainty_horizon,
@@ -59,9 +63,75 @@ def test_aac_entropy_jump_and_movement_floor():
     samples[:2, :, :, 0] += 0.19 * np.arange(50)  # every sample: no extra spread
     # Chunk 2: entropy jump at 30 but sample 0 barely moves: the floor is the whole chunk.
     samples[2, 1:, 30:, :4] += rng.normal(0, 0.2, (19, 20, 4))
-    got = np.asarray(aac_horizon(jnp.asarray(samples), alpha=3.0))
+    ones = np.ones(5, np.float32)  # the raw-unit floor: the behaviour before action_scale
+    got = np.asarray(aac_horizon(jnp.asarray(samples), alpha=3.0, action_scale=ones))
     assert 29 <= got[0] <= 31, got  # max(h_e ~ 30, h_m = 17)
     assert got[1] == 17, got  # max(h_e ~ 5, h_m = 17)
     assert got[2] == 50, got  # min(H, max(h_e, no floor reached))
-    jitted = jax.jit(aac_horizon)(jnp.asarray(samples))
+    jitted = jax.jit(lambda x, s: aac_horizon(x, action_scale=s))(jnp.asarray(samples), jnp.asarray(ones))
     np.testing.assert_array_equal(np.asarray(jitted), got)
+
+
+# The shipped bases' demo action std: x, y, z (m), yaw (rad), finger command.
+SCALE = np.array([0.1, 0.05, 0.04, 0.8, 0.47], np.float32)
+
+
+def _slow_chunks():
+    """Two chunks whose sample 0 moves x by 5 mm and yaw by 0.04 rad per step (0.05 std each).
+
+    Per step the normalised displacement is sqrt(0.05^2 + 0.05^2) = 0.0707: alpha = 3 is crossed
+    after 43 deltas (0.0707 * 42 = 2.97, * 43 = 3.04), a floor of 44 actions. Chunk 1 also closes
+    the gripper at step 10, which adds 1: crossed after 29 deltas (1 + 2.05 = 3.05 > 3; 28: 2.98),
+    a floor of 30. In raw units each step is sqrt(0.005^2 + 0.04^2) = 0.0403 (1.97 over the whole
+    chunk, 2.97 with the switch), so the raw floor never fires. The samples spread from step 3 on:
+    h_e = 3.
+    """
+    rng = np.random.default_rng(2)
+    samples = np.zeros((2, 20, 50, 5), np.float32)
+    samples[:, :, :, 0] = 0.005 * np.arange(50)
+    samples[:, :, :, 3] = 0.04 * np.arange(50)
+    samples[:, 1:, :, :4] += rng.normal(0, 1e-3, (2, 19, 50, 4))  # sample 0 (the executed one) exact
+    samples[:, 1:, 3:, :4] += rng.normal(0, 0.2, (2, 19, 47, 4))
+    samples[1, :, 10:, 4] = 1.0  # every sample closes the gripper at step 10
+    return jnp.asarray(samples)
+
+
+def test_aac_movement_floor_is_in_stds_of_the_demo_actions():
+    samples = _slow_chunks()
+    np.testing.assert_array_equal(np.asarray(aac_horizon(samples, alpha=3.0, action_scale=SCALE)), [44, 30])
+    # scale 1 (metres and radians): the floor is never reached, AAC executes the whole chunk
+    np.testing.assert_array_equal(np.asarray(aac_horizon(samples, alpha=3.0, action_scale=np.ones(5))), [50, 50])
+    jitted = jax.jit(lambda x: aac_horizon(x, action_scale=SCALE))(samples)
+    np.testing.assert_array_equal(np.asarray(jitted), [44, 30])
+
+
+def test_aac_refuses_a_bad_scale():
+    samples = _slow_chunks()
+    with pytest.raises(ValueError, match=r"action_scale has shape \(4,\), expected \(5,\)"):
+        aac_horizon(samples, action_scale=SCALE[:4])
+    with pytest.raises(ValueError, match="must be positive"):
+        aac_horizon(samples, action_scale=np.zeros(5))
+    with pytest.raises(TypeError, match="action_scale"):
+        aac_horizon(samples, 3.0)  # no silent default: the raw-unit floor was the bug
+
+
+def test_action_scale_reads_the_base_stats():
+    flow = read_policy_manifest("flow")
+    np.testing.assert_allclose(action_scale("flow"), flow["stats"]["action_std"], rtol=1e-6)
+    assert action_scale("act").shape == (5,) and action_scale("act").dtype == np.float32
+    spec = PolicySpec.from_dict(flow["spec"])
+    in_memory = BasePolicy(None, {"net": {}, "stats": {"action_std": SCALE}}, spec)
+    np.testing.assert_array_equal(action_scale(in_memory), SCALE)
+    with pytest.raises(ValueError, match="pass the artifact's name or directory"):
+        action_scale(BasePolicy(None, {}, spec))  # what load_policy returns
+    with pytest.raises(ValueError, match="has no 'action_std'"):
+        action_scale(BasePolicy(None, {"stats": {"action_mean": SCALE}}, spec))
+
+
+def test_sampling_strategies_need_a_stochastic_base():
+    assert SAMPLING_STRATEGIES == ("uncertainty", "aac")
+    assert [needs_stochastic_base(k) for k in ("fixed", "random", "action_trigger", "uncertainty", "aac", "bcp")] == [
+        False, False, False, True, True, False]
+    kinds = {name: PolicySpec.from_dict(read_policy_manifest(name)["spec"]) for name in ("flow", "act")}
+    assert is_stochastic(kinds["flow"]) and not is_stochastic(kinds["act"])
+    assert is_stochastic(PolicySpec(50, 5, 5, 6, 128, {}, kind="custom"))

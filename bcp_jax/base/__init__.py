@@ -6,13 +6,16 @@ policies, behaviour cloning, demos, and ``jax.export`` artifacts. See docs/BASE_
     out = policy.apply(policy.params, obs, key)   # {"actions", "velocity", "tokens"}
 """
 from bcp_jax.base.protocol import (
+    DETERMINISTIC_KINDS,
     OUTPUT_KEYS,
     BasePolicy,
     BasePolicyFn,
     PolicySpec,
+    action_scale,
     check_observation,
     check_policy_output,
     check_spec_matches,
+    is_stochastic,
     obs_shapes_from_spec,
     validate_policy,
 )
@@ -24,10 +27,11 @@ from bcp_jax.base.export import export_policy, load_policy, read_policy_manifest
 from bcp_jax.base.demos import DemoSet, collect_demos, load_demos
 
 __all__ = [
-    "ACTPolicyNet", "BaseModel", "BasePolicy", "BasePolicyFn", "BaseTrainConfig", "DemoConfig", "DemoSet",
-    "FlowPolicyNet", "ModelConfig", "OUTPUT_KEYS", "PolicySpec", "TrainState", "check_observation",
-    "check_policy_output", "check_spec_matches", "chunk_l1_loss", "collect_demos", "dataset_stats",
-    "export_policy", "flow_matching_loss", "load_base_config", "load_demos", "load_policy", "make_act_policy",
-    "make_base_model", "make_flow_policy", "make_train_chunk", "obs_shapes_from_spec", "policy_params",
-    "read_policy_manifest", "resolve_policy_path", "validate_policy",
+    "ACTPolicyNet", "BaseModel", "BasePolicy", "BasePolicyFn", "BaseTrainConfig", "DETERMINISTIC_KINDS",
+    "DemoConfig", "DemoSet", "FlowPolicyNet", "ModelConfig", "OUTPUT_KEYS", "PolicySpec", "TrainState",
+    "action_scale", "check_observation", "check_policy_output", "check_spec_matches", "chunk_l1_loss",
+    "collect_demos", "dataset_stats", "export_policy", "flow_matching_loss", "is_stochastic",
+    "load_base_config", "load_demos", "load_policy", "make_act_policy", "make_base_model",
+    "make_flow_policy", "make_train_chunk", "obs_shapes_from_spec", "policy_params", "read_policy_manifest",
+    "resolve_policy_path", "validate_policy",
 ]
