@@ -42,7 +42,10 @@ def parse_strategies(text: str, args, bcp=None):
         elif name == "uncertainty":
             out.append(Strategy("uncertainty", samples=args.uncertainty_samples, threshold=args.uncertainty_threshold))
         elif name == "aac":
-            out.append(Strategy("aac", samples=args.aac_samples, alpha=args.aac_alpha))
+            from bcp_jax.base import action_scale
+
+            out.append(Strategy("aac", samples=args.aac_samples, alpha=args.aac_alpha,
+                                action_scale=tuple(float(x) for x in action_scale(args.base))))
         elif name == "bcp":
             if bcp is None:
                 raise SystemExit("eval.py: strategy 'bcp' needs --bcp-run DIR (a train.py output directory)")
@@ -54,28 +57,20 @@ def parse_strategies(text: str, args, bcp=None):
 
 
 def load_bcp_strategy(run_dir: str, greedy: bool):
-    """The trained head of a `train.py` run as a Strategy (latest checkpoint)."""
-    import jax
-
+    """The trained head of a `train.py` run as a Strategy (newest readable checkpoint). BCP samples
+    its horizon at the run's training temperature (`grpo.temperature`, the paper's protocol) unless
+    `greedy`."""
     from bcp_jax import checkpoint
     from bcp_jax.evaluation import Strategy
-    from bcp_jax.trainer import TrainState, make_head, make_optimizer
 
-    config = checkpoint.load_run_config(run_dir)
-    manifest = checkpoint.read_manifest(run_dir)
-    head = make_head(config.head, len(config.horizons.candidates))
-    spec = manifest["base_spec"]
-    horizon, num_tokens, token_dim = spec["horizon"], spec["num_tokens"], spec["token_dim"]
-    zeros = lambda *shape: np.zeros(shape, np.float32)
-    params = head.init(jax.random.key(0), zeros(1, num_tokens, token_dim), zeros(1, horizon, spec["action_dim"]),
-                       zeros(1, horizon, spec["velocity_dim"]))
-    like = TrainState(params, make_optimizer(config.optim).init(params), jax.numpy.zeros((), "int32"), jax.random.key(0))
-    state = checkpoint.restore_latest(checkpoint.manager(run_dir), like)
-    if state is None:
-        raise SystemExit(f"eval.py: {run_dir} has no checkpoint yet")
-    return Strategy("bcp", head=head, head_kind=config.head.kind, params=state.params,
+    try:
+        loaded = checkpoint.load_head(run_dir)
+    except (FileNotFoundError, checkpoint.RunError) as error:
+        raise SystemExit(f"eval.py: {error}") from None
+    config = loaded.config
+    return Strategy("bcp", head=loaded.head, head_kind=config.head.kind, params=loaded.params,
                     temperature=config.grpo.temperature, greedy=greedy,
-                    label=f"bcp{'-greedy' if greedy else ''} (step {int(state.step)})"), config
+                    label=f"bcp{'-greedy' if greedy else ''} (step {loaded.step})"), config
 
 
 def _png(fig) -> bytes:
@@ -91,9 +86,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default="hang_ring", help="comma-separated task names (or 'all')")
     parser.add_argument("--setting", default="clean", help="clean or randomized")
-    parser.add_argument("--base", default="flow", help="base policy: shipped name (flow, act) or export directory")
+    parser.add_argument("--base", default=None, help="base policy: shipped name (flow, act) or export directory "
+                        "(default: the --bcp-run's own base, else flow)")
     parser.add_argument("--bcp-run", default="", help="train.py output directory of a trained head")
-    parser.add_argument("--greedy", action="store_true", help="BCP picks its most likely horizon (else samples)")
+    parser.add_argument("--greedy", action="store_true", help="BCP picks its most likely horizon; without it (the "
+                        "tables' protocol, as the paper) BCP samples at the run's training temperature grpo.temperature")
     parser.add_argument("--strategies", default="fixed-20,fixed-30,fixed-40,fixed-50,random,action_trigger,uncertainty,aac")
     parser.add_argument("--candidates", default="15,20,25,30,35,40,45,50", help="candidate horizons (non-BCP strategies)")
     parser.add_argument("--episodes", type=int, default=100, help="instances per strategy (per phase in a sweep)")
@@ -105,7 +102,8 @@ def main(argv=None) -> int:
     parser.add_argument("--uncertainty-samples", type=int, default=8)
     parser.add_argument("--uncertainty-threshold", type=float, default=0.01, help="per-step std across samples (m)")
     parser.add_argument("--aac-samples", type=int, default=20)
-    parser.add_argument("--aac-alpha", type=float, default=3.0)
+    parser.add_argument("--aac-alpha", type=float, default=3.0,
+                        help="AAC's movement floor, in stds of the base's demo actions per dimension")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="runs/eval", help="output directory")
     args = parser.parse_args(argv)
@@ -139,6 +137,13 @@ def main(argv=None) -> int:
     if args.bcp_run:
         bcp, bcp_config = load_bcp_strategy(args.bcp_run, args.greedy)
         candidates = bcp_config.horizons.candidates
+        # the head is evaluated on the base it was trained on
+        if args.base is not None and args.base != bcp_config.base_policy:
+            raise SystemExit(f"eval.py: --bcp-run {args.bcp_run} was trained on base_policy={bcp_config.base_policy!r}, "
+                             f"not --base {args.base!r}; drop --base (or pass the run's own)")
+        args.base = bcp_config.base_policy
+    if args.base is None:
+        args.base = "flow"
     if args.phase_sweep:
         chosen = [Strategy("fixed", horizon=args.sweep_horizon)]
     else:
@@ -161,7 +166,7 @@ def main(argv=None) -> int:
             phases = list(range(args.phase_step, horizon + 1, args.phase_step))
             if phases[-1] != horizon:
                 phases.append(horizon)
-            run = make_strategy_rollout(env, policy.apply, policy.params, chosen[0], candidates)
+            run = make_strategy_rollout(env, policy.apply, policy.params, chosen[0], candidates, phase_values=phases)
             all_keys = np.concatenate([keys] * len(phases))
             all_phases = np.repeat(np.asarray(phases, np.int32), args.episodes)
             tic = time.time()
@@ -176,11 +181,21 @@ def main(argv=None) -> int:
                   f"[{gap['boot_lo']:.3f}, {gap['boot_hi']:.3f}], held-out gap {gap['held_out_gap']:.3f} "
                   f"[{gap['held_out_lo']:.3f}, {gap['held_out_hi']:.3f}] ({time.time() - tic:.0f}s)")
         else:
+            from bcp_jax.base import is_stochastic
+            from bcp_jax.strategies import needs_stochastic_base
+
             for strategy in chosen:
                 tic = time.time()
-                run = make_strategy_rollout(env, policy.apply, policy.params, strategy, candidates)
+                if needs_stochastic_base(strategy.kind) and not is_stochastic(policy.spec):
+                    # a deterministic base (ACT) gives identical samples: nothing to measure
+                    task_rows["rows"].append({"strategy": strategy.name, "not_applicable": True,
+                                              "reason": f"needs a stochastic base; {policy.spec.kind} is deterministic"})
+                    print(f"  {task:14s} {strategy.name:24s} n/a (the {policy.spec.kind} base is deterministic)")
+                    continue
                 # no phase shift: the first chunk is the strategy's own choice
-                phases = np.full(args.episodes, strategy.horizon if strategy.kind == "fixed" else 50, np.int32)
+                first = strategy.horizon if strategy.kind == "fixed" else 50
+                run = make_strategy_rollout(env, policy.apply, policy.params, strategy, candidates, phase_values=[first])
+                phases = np.full(args.episodes, first, np.int32)
                 out = run_batched(run, keys, phases, batch_size=args.batch_size)
                 n = args.episodes
                 k = float(out["success"].sum())
@@ -249,6 +264,9 @@ def _write_outputs(results, args, atomic_write_json, atomic_write_bytes) -> None
         fig, ax = plt.subplots(figsize=(6, 4))
         for task, r in results["tasks"].items():
             for row in r["rows"]:
+                if row.get("not_applicable"):
+                    lines.append(f"| {task} | {row['strategy']} | n/a ({row['reason']}) | | | | | |")
+                    continue
                 lines.append(f"| {task} | {row['strategy']} | {row['success_rate']:.3f} [{row['ci_lo']:.3f}, {row['ci_hi']:.3f}] "
                              f"| {row['calls']:.2f} | {row['executed_steps']:.1f} | {row['mean_horizon']:.1f} "
                              f"| {row['runtime_s']:.2f} | {row['runtime_paper_s']:.2f} |")

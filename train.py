@@ -31,6 +31,8 @@ from typing import Sequence
 
 from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
 
+START_TIME = time.time()  # --time-limit counts from the process start (imports and compiles included)
+
 
 def _plot_loss(history: list[dict], path: str, title: str) -> None:
     import matplotlib
@@ -94,13 +96,14 @@ def cmd_demos(args) -> int:
     return 0
 
 
-def cmd_base(args) -> int:
+def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.toml", export: bool = True) -> dict | None:
+    """`train.py base`: demos (collected if missing) -> BC training (resumes) -> loss curve -> export."""
     from tqdm import tqdm
 
     from bcp_jax.base.config import load_base_config
     from bcp_jax.base.trainer import export_trained, train_base
 
-    cfg = load_base_config(args.config, args.overrides)  # validated before anything compiles
+    cfg = load_base_config(config, overrides)  # validated before anything compiles
     avoid_cpu_lapack_deadlock(cfg.demos.setting == "randomized")
     t0 = time.time()
     demos = _ensure_demos(cfg, tqdm.write)
@@ -119,11 +122,23 @@ def cmd_base(args) -> int:
     png = os.path.join(out_dir, "loss.png")
     _plot_loss(result.history, png, f"{cfg.model.kind} base policy: BC loss")
     print(f"loss curve: {png}; final loss {result.history[-1]['loss']:.4f} at step {result.history[-1]['step']}")
-    if not args.no_export:
+    man = None
+    if export:
         man = export_trained(cfg, result, demos)
         print(f"exported to {cfg.resolved_export_dir()} (platforms {man['platforms']}, spec {man['spec']['kind']}, "
               f"H={man['spec']['horizon']}, N={man['spec']['num_tokens']}, d_v={man['spec']['token_dim']})")
     print(f"done in {time.time() - t0:.0f}s")
+    return man
+
+
+def cmd_base(args) -> int:
+    if args.show_config:
+        from bcp_jax.base.config import BaseTrainConfig
+        from bcp_jax.config import describe_config
+
+        print(describe_config(BaseTrainConfig))
+        return 0
+    train_and_export_base(args.overrides, args.config, export=not args.no_export)
     return 0
 
 
@@ -132,6 +147,7 @@ def _ensure_base_policy(cfg, log):
     shipped name ("flow", "act") whose artifact is missing."""
     import envs_mjx
     from bcp_jax.base import load_policy, resolve_policy_path
+    from bcp_jax.checkpoint import RunError
 
     expect = {"horizon": cfg.horizons.prediction_horizon, "action_dim": envs_mjx.ACTION_DIM,
               "obs_shapes": envs_mjx.OBS_SPEC}
@@ -140,14 +156,13 @@ def _ensure_base_policy(cfg, log):
         resolve_policy_path(name)
     except FileNotFoundError:
         if name not in ("flow", "act"):
-            raise
+            raise RunError(f"base_policy={name!r}: no exported base policy there (give a shipped name, "
+                           f"flow or act, or a directory written by `train.py base`)") from None
         trained = os.path.join("runs", "base", name, "export")
         if not os.path.isdir(trained):
             log(f"no exported '{name}' base policy found: training one first (train.py base model.kind={name})")
-            if cmd_base(argparse.Namespace(config="configs/base.toml", no_export=False,
-                                           overrides=[f"model.kind={name}", f"export_dir={trained}",
-                                                      f"model.horizon={cfg.horizons.prediction_horizon}"])):
-                raise RuntimeError("base-policy training failed")
+            train_and_export_base([f"model.kind={name}", f"export_dir={trained}",
+                                   f"model.horizon={cfg.horizons.prediction_horizon}"])
         name = trained
     policy = load_policy(name, expect=expect)
     if cfg.task not in policy.spec.tasks:
@@ -156,113 +171,77 @@ def _ensure_base_policy(cfg, log):
     return policy, name
 
 
+def has_accelerator() -> bool:
+    import jax
+
+    return jax.default_backend() != "cpu"
+
+
 def cmd_bcp(args) -> int:
     """Train the BCP head with GRPO on a frozen base policy (resumes from <out_dir>/checkpoints)."""
+    from bcp_jax.config import BCPConfig, ConfigError, describe_config, load_config
+
+    if args.show_config:
+        print(describe_config(BCPConfig))
+        return 0
+    if args.distributed:  # multi-host: one process per host, coordinated by the cluster's environment
+        import jax
+
+        jax.distributed.initialize()
     import jax
-    import numpy as np
     from tqdm import tqdm
 
     import envs_mjx
     from bcp_jax import checkpoint
-    from bcp_jax.base.demos import atomic_write_bytes
     from bcp_jax.base.export import read_policy_manifest
-    from bcp_jax.config import BCPConfig, ConfigError, load_config
-    from bcp_jax.trainer import make_train_step
+    from bcp_jax.trainer import train
 
-    cfg = load_config(BCPConfig, args.config, args.overrides)  # validated before anything compiles
+    config_path = args.config
+    if config_path is None:
+        if has_accelerator():
+            config_path = "configs/default.toml"
+        else:
+            config_path = "configs/cpu.toml"
+            print("train.py: no accelerator found, so this runs configs/cpu.toml (16 envs, 10 steps, about 15 "
+                  "minutes on a 2-core CPU); for the paper's config anyway: python train.py --config "
+                  "configs/default.toml", flush=True)
+    cfg = load_config(BCPConfig, config_path, args.overrides)  # validated before anything compiles
     avoid_cpu_lapack_deadlock(cfg.setting == "randomized")
     if cfg.task not in envs_mjx.list_tasks():
         raise ConfigError(f"task={cfg.task!r} is not allowed; allowed: {', '.join(envs_mjx.list_tasks())}")
+    if args.resume_from:
+        checkpoint.extract_archive(args.resume_from, cfg.out_dir)
+        tqdm.write(f"unpacked {args.resume_from} into {cfg.out_dir}")
     t0 = time.time()
     policy, base_path = _ensure_base_policy(cfg, tqdm.write)
     env = envs_mjx.make(cfg.task, cfg.setting)
-    init, train_step, head = make_train_step(cfg, env, policy.apply, policy.params, cfg.grpo.instances_per_step)
+    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
+    tqdm.write(f"BCP on {cfg.task} ({cfg.setting}): {cfg.grpo.rollout_epochs} rollout epochs x "
+               f"{cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size} = {episodes} episodes per step, "
+               f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}, {cfg.seeds} seed(s), "
+               f"{len(jax.devices())} device(s); compiling the train step (rollout + update in one jit) ...")
+    bar = tqdm(total=cfg.optim.train_steps, desc="BCP", unit="step", dynamic_ncols=True)
 
-    os.makedirs(cfg.out_dir, exist_ok=True)
-    manifest_path = os.path.join(cfg.out_dir, checkpoint.MANIFEST)
-    if os.path.exists(manifest_path):
-        checkpoint.check_manifest_matches(checkpoint.read_manifest(cfg.out_dir), cfg, cfg.out_dir)
-    checkpoint.write_manifest(cfg.out_dir, cfg, read_policy_manifest(base_path),
-                              num_envs=cfg.grpo.instances_per_step * cfg.grpo.group_size)
-    checkpoints = checkpoint.manager(cfg.out_dir)
-    state = init(jax.random.key(cfg.seed))
-    restored = checkpoint.restore_latest(checkpoints, state)
-    if restored is not None:
-        state = restored
-        tqdm.write(f"resuming {cfg.out_dir} from step {int(state.step)}")
-    metrics_path = os.path.join(cfg.out_dir, "metrics.jsonl")
-    history = []
-    if os.path.exists(metrics_path):
-        with open(metrics_path) as f:
-            lines = f.read().splitlines()
-        for line in lines:
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:  # a line torn by a kill mid-write
-                continue
-            if row.get("step", 0) <= int(state.step):
-                history.append(row)
-        # Keep the log consistent with the restored checkpoint: steps after it will be redone.
-        atomic_write_bytes(metrics_path, "".join(json.dumps(row) + "\n" for row in history).encode())
-    tqdm.write(f"BCP on {cfg.task} ({cfg.setting}): {cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size}, "
-               f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}; compiling the train step "
-               f"(rollout + update in one jit) ...")
-    step_fn = jax.jit(train_step)
-    bar = tqdm(total=cfg.optim.train_steps, initial=int(state.step), desc="BCP", unit="step", dynamic_ncols=True)
-    while int(state.step) < cfg.optim.train_steps:
-        tic = time.time()
-        state, metrics = step_fn(state)
-        row = {"step": int(state.step), "seconds": time.time() - tic,
-               **{name: float(value) for name, value in metrics.items()}}
-        history.append(row)
-        with open(metrics_path, "a") as f:  # one line per step; a torn last line is skipped on resume
-            f.write(json.dumps(row) + "\n")
-        bar.update(1)
+    def progress(step, row):
+        bar.n = step
         bar.set_postfix(SR=f"{row['charts/success_rate']:.2f}", ref=f"{row['charts/reference_success_rate']:.2f}",
-                        calls=f"{row['charts/calls']:.1f}", E=f"{row['charts/mean_horizon']:.1f}")
-        if int(state.step) % cfg.checkpoint_every == 0 or int(state.step) == cfg.optim.train_steps:
-            checkpoint.save_state(checkpoints, state)
+                        calls=f"{row['charts/calls']:.1f}", E=f"{row['charts/mean_horizon']:.1f}",
+                        s=f"{row['seconds']:.1f}")
+        bar.refresh()
+
+    result = train(cfg, env, policy, progress, log=tqdm.write, time_limit=args.time_limit, archive=args.archive,
+                   base_manifest=read_policy_manifest(base_path), start_time=START_TIME)
     bar.close()
-    checkpoints.wait_until_finished()
-    if history:
-        png = os.path.join(cfg.out_dir, "training.png")
-        atomic_write_bytes(png, _training_plot(history, f"BCP on {cfg.task}"))
-        last = history[-1]
+    if result.history:
+        last = result.history[-1]
         print(f"step {last['step']}: success {last['charts/success_rate']:.3f} (reference "
               f"{last['charts/reference_success_rate']:.3f}), calls {last['charts/calls']:.2f} (reference "
-              f"{last['charts/reference_calls']:.2f}), mean horizon {last['charts/mean_horizon']:.1f}; curves: {png}")
-    print(f"done in {time.time() - t0:.0f}s; head checkpoints in {cfg.out_dir}/checkpoints")
+              f"{last['charts/reference_calls']:.2f}), mean horizon {last['charts/mean_horizon']:.1f}; "
+              f"curves: {os.path.join(cfg.out_dir, 'training.png')}")
+    state = "finished" if result.finished else "stopped before the time limit"
+    print(f"{state} at step {result.step} of {cfg.optim.train_steps} in {time.time() - t0:.0f}s; "
+          f"head checkpoints in {cfg.out_dir}")
     return 0
-
-
-def _training_plot(history: list[dict], title: str) -> bytes:
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [row["step"] for row in history]
-    panels = [("success rate", ["charts/success_rate", "charts/reference_success_rate"]),
-              ("base-policy calls", ["charts/calls", "charts/reference_calls"]),
-              ("mean horizon", ["charts/mean_horizon"]),
-              ("entropy", ["losses/entropy"])]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2))
-    for ax, (label, names) in zip(axes, panels):
-        for name in names:
-            ax.plot(steps, [row[name] for row in history], label=name.split("/")[-1])
-        ax.set_title(label)
-        ax.set_xlabel("training step")
-        ax.grid(True, alpha=0.3)
-        if len(names) > 1:
-            ax.legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -272,10 +251,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("base", help="train (and export) a base policy by behaviour cloning")
     p.add_argument("--config", default="configs/base.toml", help="TOML file of BaseTrainConfig")
     p.add_argument("--no-export", action="store_true", help="skip the jax.export artifact")
+    p.add_argument("--show-config", action="store_true", help="print every config key with type, default and doc")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.set_defaults(func=cmd_base)
     p = sub.add_parser("bcp", help="train the BCP head with GRPO on a frozen base policy")
-    p.add_argument("--config", default="configs/default.toml", help="TOML file of BCPConfig")
+    p.add_argument("--config", default=None, help="TOML file of BCPConfig (default: configs/default.toml with an "
+                   "accelerator, configs/cpu.toml without)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="checkpoint and exit cleanly before this many seconds from the start; rerun to resume")
+    p.add_argument("--archive", default=None, metavar="PATH.tar.gz",
+                   help="rewrite the run (latest checkpoint, manifest, metrics, plots) as one file at every checkpoint")
+    p.add_argument("--resume-from", default=None, metavar="PATH.tar.gz",
+                   help="continue a run from an --archive file in out_dir (which must hold no run yet)")
+    p.add_argument("--show-config", action="store_true", help="print every config key with type, default and doc")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize() first (one process per host)")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.set_defaults(func=cmd_bcp)
     p = sub.add_parser("demos", help="collect scripted-expert demos only")
@@ -297,12 +287,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] not in COMMANDS + ("-h", "--help"):
         argv = ["bcp", *argv]
     args = build_parser().parse_args(argv)
+    from bcp_jax.checkpoint import RunError
     from bcp_jax.config import ConfigError
+    from bcp_jax.run_loop import NonFiniteError
 
     try:
         return args.func(args)
     except ConfigError as error:  # a bad key or value: say which, without a traceback
         print(f"train.py: config error: {error}", file=sys.stderr)
+        return 2
+    except (RunError, NonFiniteError) as error:  # a damaged archive, a missing base policy, a diverged run
+        print(f"train.py: {error}", file=sys.stderr)
         return 2
 
 

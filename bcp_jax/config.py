@@ -35,12 +35,17 @@ class ConfigError(ValueError):
 class HeadConfig:
     """The continuation head (paper Sec. 3.2)."""
 
-    kind: str = "bernoulli"  # "bernoulli" (BCP) or "softmax" (ablation)
-    num_layers: int = 2  # paper: 2 (ablation: 1 / 4 / 6)
-    num_heads: int = 8  # paper: 8
-    width: int = 256  # not given by the paper
+    kind: str = "bernoulli"
+    """"bernoulli" (BCP) or "softmax" (ablation)."""
+    num_layers: int = 2
+    """Paper: 2 (ablation: 1 / 4 / 6)."""
+    num_heads: int = 8
+    """Paper: 8."""
+    width: int = 256
+    """Not given by the paper."""
     mlp_ratio: int = 4
-    init_std: float = 0.02  # "normal" init
+    init_std: float = 0.02
+    """"normal" init."""
 
     def validate(self, prefix: str = "head") -> None:
         _check_choice(f"{prefix}.kind", self.kind, HEAD_KINDS)
@@ -95,15 +100,20 @@ class RewardConfig:
 class GRPOConfig:
     """GRPO with a fixed-horizon reference rollout (paper Sec. 3.3)."""
 
-    group_size: int = 8  # G: G-1 adaptive rollouts + 1 reference
-    instances_per_step: int = 32  # I task instances per step: I * G = 256 parallel envs (paper)
-    temperature: float = 1.0  # sampling temperature (ablation: 1.6)
+    group_size: int = 8
+    """G: G-1 adaptive rollouts + 1 reference."""
+    instances_per_step: int = 32
+    """I task instances per rollout epoch: rollout_epochs x I x G = 4 x 32 x 8 = 1024 episodes per step (paper)."""
+    temperature: float = 1.0
+    """Sampling temperature (ablation: 1.6)."""
     clip_low: float = 0.2
     clip_high: float = 0.28
     entropy_coef: float = 0.05
     update_epochs: int = 2
-    batch_decisions: int = 512  # global batch size, in decisions
-    micro_batch: int = 4  # paper's micro batch; only gradient accumulation granularity
+    batch_decisions: int = 512
+    """Global batch size, in decisions."""
+    rollout_epochs: int = 4
+    """Paper: 4; each step collects rollout_epochs x instances_per_step x G episodes."""
 
     def validate(self, prefix: str = "grpo") -> None:
         _check_range(f"{prefix}.group_size", self.group_size, low=2)
@@ -118,7 +128,7 @@ class GRPOConfig:
         _check_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
         _check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
         _check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
-        _check_range(f"{prefix}.micro_batch", self.micro_batch, low=1)
+        _check_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +136,8 @@ class OptimConfig:
     """AdamW (paper: lr 1e-4 constant, weight decay 0.001, grad clip 1.0, 300 steps)."""
 
     learning_rate: float = 1e-4
-    schedule: str = "constant"  # or "cosine" (ablation)
+    schedule: str = "constant"
+    """Or "cosine" (ablation)."""
     weight_decay: float = 0.001
     grad_clip: float = 1.0
     train_steps: int = 300
@@ -146,17 +157,24 @@ class BCPConfig:
     seed: int = 0
     task: str = "hang_ring"
     setting: str = "clean"
-    base_policy: str = "flow"  # name of a shipped base policy, or a path to an exported one
+    base_policy: str = "flow"
+    """Name of a shipped base policy, or a path to an exported one."""
     head: HeadConfig = HeadConfig()
     horizons: HorizonConfig = HorizonConfig()
     reward: RewardConfig = RewardConfig()
     grpo: GRPOConfig = GRPOConfig()
     optim: OptimConfig = OptimConfig()
     out_dir: str = "runs/default"
-    checkpoint_every: int = 10  # training steps between orbax checkpoints (and at the end)
+    checkpoint_every: int = 10
+    """Training steps between orbax checkpoints (and at the end)."""
+    seeds: int = 1
+    """Seeds trained at once on one device (jax.vmap); seed k uses seed + k."""
+    data_parallel: bool = True
+    """Split the env batch over all visible devices (seeds = 1)."""
 
     def validate(self, prefix: str = "") -> None:
         _check_range(f"{prefix}seed", self.seed, low=0)
+        _check_range(f"{prefix}seeds", self.seeds, low=1)
         _check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
         _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         for field in ("head", "horizons", "reward", "grpo", "optim"):
@@ -313,3 +331,40 @@ def _plain(value):
     if isinstance(value, (list, tuple)):
         return [_plain(val) for val in value]
     return value
+
+
+# ----------------------------------------------------------------------------- self-description
+
+
+def field_docs(cls) -> dict[str, str]:
+    """Attribute docstrings of a config dataclass (the string literal right below each field)."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:] + [None]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str):
+                docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
+
+
+def describe_config(cls, prefix: str = "") -> str:
+    """Every key of config dataclass `cls` (nested sections as `section.key`) with type, default
+    and doc, one per line: what `train.py --show-config` prints."""
+    lines = []
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    default = cls()
+    for field in dataclasses.fields(cls):
+        value = getattr(default, field.name)
+        if dataclasses.is_dataclass(value):
+            lines.append(f"[{prefix}{field.name}]  {' '.join((type(value).__doc__ or '').split())}")
+            lines.append(describe_config(type(value), f"{prefix}{field.name}."))
+            continue
+        kind = getattr(hints[field.name], "__name__", str(hints[field.name]))
+        lines.append(f"  {prefix}{field.name}: {kind} = {value!r}  -- {docs.get(field.name, '')}")
+    return "\n".join(lines)

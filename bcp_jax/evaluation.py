@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcp_jax import strategies
-from bcp_jax.distribution import horizon_log_probs, sample_horizon
-from bcp_jax.rollout import chunked_rollout, num_decisions_needed
+from bcp_jax.policy import make_horizon_policy
+from bcp_jax.rollout import block_size_for, chunked_rollout, num_decisions_needed
 
 # Paper Table 6: the measured LingBot-VLA inference time, for rows comparable with the paper's.
 PAPER_INFERENCE_SECONDS = 0.93810
@@ -43,6 +43,7 @@ class Strategy:
     samples: int = 1
     threshold: float = 0.0
     alpha: float = 3.0
+    action_scale: tuple[float, ...] | None = None  # AAC: per-dimension std of the base's demo actions
     head: Any = None
     head_kind: str = "bernoulli"
     params: Any = None
@@ -69,12 +70,11 @@ def _strategy_steps(strategy: Strategy, features: dict, candidates: Sequence[int
     if strategy.kind == "uncertainty":
         return strategies.uncertainty_horizon(features["samples"], strategy.threshold, candidates)
     if strategy.kind == "aac":
-        return strategies.aac_horizon(features["samples"], strategy.alpha)
+        return strategies.aac_horizon(features["samples"], strategy.alpha, action_scale=jnp.asarray(strategy.action_scale))
     if strategy.kind == "bcp":
-        logits = strategy.head.apply(strategy.params, features["tokens"], actions, features["velocity"])
-        log_probs = horizon_log_probs(logits, strategy.head_kind, strategy.temperature)
-        index = jnp.argmax(log_probs, -1) if strategy.greedy else sample_horizon(key, log_probs)
-        return jnp.asarray(candidates, jnp.int32)[index]
+        decide = make_horizon_policy(strategy.head, strategy.head_kind, candidates, strategy.temperature,
+                                     strategy.greedy)
+        return decide(strategy.params, features, key).steps
     raise ValueError(f"unknown strategy kind {strategy.kind!r}; allowed: {', '.join(STRATEGY_NAMES)}")
 
 
@@ -84,16 +84,29 @@ def make_strategy_rollout(
     policy_params: Any,
     strategy: Strategy,
     candidates: Sequence[int],
+    phase_values: Sequence[int] | None = None,
+    trace_fn: Callable | None = None,
 ) -> Callable:
     """jit of `(instance_keys (B,), phases (B,) int32) -> metrics dict of (B,) arrays`.
 
     `phases` shortens the first chunk (phase shift, DESIGN.md section 2); pass the strategy's own
-    horizon (or 50) for none. The decisions scanned cover the episode at the shortest horizon.
+    horizon (or 50) for none. The decision slots cover the episode at the shortest horizon.
+    `phase_values` lists the phases the caller will pass (static): the executor checks for replans
+    every `gcd(horizons, phases)` control steps, so without phase shifts it never idles.
     """
     if strategy.kind not in STRATEGY_NAMES:
         raise ValueError(f"unknown strategy kind {strategy.kind!r}; allowed: {', '.join(STRATEGY_NAMES)}")
+    if strategy.kind == "aac" and strategy.action_scale is None:
+        raise ValueError("AAC needs action_scale (the base's per-dimension demo action std: bcp_jax.base.action_scale)")
     shortest = strategy.horizon if strategy.kind == "fixed" else (2 if strategy.kind == "aac" else min(candidates))
     num_decisions = num_decisions_needed(env.episode_length, shortest, 1)
+    if strategy.kind == "fixed":
+        horizons = [strategy.horizon]
+    elif strategy.kind == "aac":
+        horizons = [1]  # any horizon in 2..H
+    else:
+        horizons = list(candidates)
+    block_size = block_size_for([*horizons, *(phase_values or horizons)])
     step_fn = jax.vmap(env.step)
 
     def plan_fn(states, key):
@@ -117,15 +130,20 @@ def make_strategy_rollout(
             first = phases if strategy.kind == "fixed" else jnp.minimum(phases, steps)
             return jnp.where(decision_index == 0, first, steps), ()
 
-        result = chunked_rollout(step_fn, plan_fn, horizon_fn, states, key, num_decisions)
+        result = chunked_rollout(step_fn, plan_fn, horizon_fn, states, key, num_decisions,
+                                 block_size=block_size, max_steps=env.episode_length, trace_fn=trace_fn)
         mask = result.decision_mask
         chosen = jnp.sum(result.steps_chosen * mask, 1) / jnp.maximum(jnp.sum(mask, 1), 1)
-        return {
+        out = {
             "success": result.success,
             "calls": result.calls,
             "executed_steps": result.executed_steps,
             "mean_horizon": chosen,
+            "steps_chosen": result.steps_chosen,
         }
+        if trace_fn is not None:
+            out["trace"] = result.trace
+        return out
 
     return run
 
