@@ -9,34 +9,40 @@ See docs/ENVS.md for the tasks, the observation layout and the noise model.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
-import jax.numpy as jnp
 
-from envs_mjx.core import (
-    ACTION_DIM,
-    CLEAN,
-    MAX_OBJECTS,
-    OBJECT_DIM,
-    OBJECT_TYPES,
-    PROPRIO_DIM,
-    RANDOMIZED,
-    EnvConfig,
-    GantryEnv,
-    State,
-)
-from envs_mjx.tasks import EPISODE_LENGTH, TASKS
+from envs_mjx.env import CLEAN, RANDOMIZED, Env, EnvConfig, State
+from envs_mjx.gantry import ACTION_DIM, MAX_OBJECTS, OBJECT_DIM, OBJECT_TYPES, PROPRIO_DIM, GantryEnv
+from envs_mjx.tasks import TASKS
 
 SETTINGS = {"clean": CLEAN, "randomized": RANDOMIZED}
 MAX_EPISODE_LENGTH = 600
 
-OBS_SPEC = {
-    "proprio": jax.ShapeDtypeStruct((PROPRIO_DIM,), jnp.float32),
-    "objects": jax.ShapeDtypeStruct((MAX_OBJECTS, OBJECT_DIM), jnp.float32),
-    "object_type": jax.ShapeDtypeStruct((MAX_OBJECTS,), jnp.int32),
-    "object_mask": jax.ShapeDtypeStruct((MAX_OBJECTS,), jnp.bool_),
-    "task_id": jax.ShapeDtypeStruct((), jnp.int32),
-}
+
+@functools.cache
+def obs_spec() -> dict[str, jax.ShapeDtypeStruct]:
+    """The observation layout, the same for every task: `jax.eval_shape` of a reset.
+
+    Also `envs_mjx.OBS_SPEC` (computed on first access: it builds one MJX model, about a second).
+    """
+    env = make(list_tasks()[0])
+    order = []  # eval_shape hands dicts back with sorted keys; keep the observation's own order
+
+    def reset_obs(key):
+        obs = env.reset(key).obs
+        order.extend(obs)
+        return obs
+
+    spec = jax.eval_shape(reset_obs, jax.random.PRNGKey(0))
+    return {k: spec[k] for k in order}
+
+
+def __getattr__(name: str):
+    if name == "OBS_SPEC":
+        return obs_spec()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def list_tasks() -> tuple[str, ...]:
@@ -47,7 +53,7 @@ def list_tasks() -> tuple[str, ...]:
 def default_config(name: str, setting: str = "clean") -> EnvConfig:
     """The config `make(name, setting)` uses before overrides."""
     _check(name, setting)
-    return dataclasses.replace(SETTINGS[setting], episode_length=EPISODE_LENGTH[name])
+    return dataclasses.replace(SETTINGS[setting], episode_length=TASKS[name].default_episode_length)
 
 
 def _check(name: str, setting: str) -> None:
@@ -77,6 +83,7 @@ def make(name: str, setting: str = "clean", **overrides) -> GantryEnv:
 
 __all__ = [
     "ACTION_DIM",
+    "Env",
     "EnvConfig",
     "GantryEnv",
     "MAX_EPISODE_LENGTH",
@@ -87,4 +94,5 @@ __all__ = [
     "default_config",
     "list_tasks",
     "make",
+    "obs_spec",
 ]

@@ -11,17 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.core import (
-    GantryEnv,
-    ObjectSpec,
-    kf,
-    nearest_equivalent,
-    obj_xy,
-    obj_yaw,
-    rot2,
-    square_yaw,
-    wrap_angle,
-)
+from envs_mjx.expert import kf, nearest_equivalent, obj_xy, obj_yaw, rot2, square_yaw, wrap_angle
+from envs_mjx.gantry import GantryEnv, ObjectSpec
 
 ABOVE_Z = 0.10  # pre-grasp / pre-place height of the tcp
 CARRY_Z = 0.12
@@ -116,6 +107,7 @@ class PlacePad(PickPlaceEnv):
     xml = "place_pad.xml"
     objects = (ObjectSpec("cube", "cube", (0.02, 0.02, 0.02), True), ObjectSpec("pad", "pad", (0.025, 0.025, 0.001), False))
     kf_times = (0, 35, 60, 72, 95, 140, 165, 177, 200)
+    default_episode_length = 250
     main_object = "cube"
     place_z = 0.028
     tolerance = 0.015
@@ -139,6 +131,7 @@ class StackBlocks(PickPlaceEnv):
         ObjectSpec("base", "base_cube", (0.02, 0.02, 0.02), True),
     )
     kf_times = (0, 40, 65, 77, 100, 150, 178, 190, 215)
+    default_episode_length = 265
     main_object = "cube"
     place_z = 0.068
     retreat_z = 0.14
@@ -163,6 +156,7 @@ class PegInsert(PickPlaceEnv):
     xml = "peg_insert.xml"
     objects = (ObjectSpec("peg", "peg", (0.012, 0.012, 0.04), True), ObjectSpec("socket", "socket", (0.04, 0.04, 0.015), False))
     kf_times = (0, 35, 60, 72, 100, 145, 175, 187, 210)
+    default_episode_length = 260
     main_object = "peg"
     above_z = 0.13  # finger tips clear the 8 cm peg while the hand comes in from the side
     grasp_z = 0.058
@@ -188,6 +182,7 @@ class PutInBasket(PickPlaceEnv):
     xml = "put_in_basket.xml"
     objects = (ObjectSpec("ball", "ball", (0.02, 0.02, 0.02), True), ObjectSpec("basket", "basket", (0.042, 0.042, 0.02), False))
     kf_times = (0, 30, 55, 67, 90, 130, 150, 162, 185)
+    default_episode_length = 235
     main_object = "ball"
     symmetric_grasp = False
     place_z = 0.075
@@ -217,6 +212,7 @@ class HangRing(PickPlaceEnv):
         ObjectSpec("post", "post", (0.008, 0.008, 0.045), False, occlusion_extra=0.034),
     )
     kf_times = (0, 40, 65, 77, 105, 155, 185, 197, 220)
+    default_episode_length = 270
     main_object = "ring"
     grasp_z = 0.026
     carry_z = 0.16
@@ -257,16 +253,13 @@ class PressButtons(GantryEnv):
         ObjectSpec("button_b", "button_second", (0.008, 0.008, 0.006), False),
     )
     kf_times = (0, 35, 55, 65, 85, 130, 150, 160, 180)
-    episode_steps = 220
+    default_episode_length = 220
     press_z = 0.033
     approach = 0.03
     pressed_q = -0.008
 
     def _setup(self):
-        import mujoco
-
-        jid = lambda n: mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)
-        adr = lambda n: int(self.mj_model.jnt_qposadr[jid(n)])
+        adr = lambda n: int(self.mj_model.joint(n).qposadr[0])
         self._btn_qadr = np.array([adr("button_a"), adr("button_b")])
         self._btn_xy_qadr = {n: (adr(f"{n}_x"), adr(f"{n}_y")) for n in ("button_a", "button_b")}
 
@@ -317,11 +310,3 @@ class PressButtons(GantryEnv):
 
 
 TASKS = {c.name: c for c in (PlacePad, StackBlocks, PegInsert, PutInBasket, PressButtons, HangRing)}
-EPISODE_LENGTH = {
-    "place_pad": 250,
-    "stack_blocks": 265,
-    "peg_insert": 260,
-    "put_in_basket": 235,
-    "press_buttons": 220,
-    "hang_ring": 270,
-}

@@ -1,7 +1,8 @@
 """Tests of the MJX task suite (envs_mjx). Real MJX physics, few envs, shared compiled functions.
 
-Only place_pad is stepped (one step compile, about a minute on 2 CPU cores); the other tasks are
-checked through reset-free pieces (kinematics, success predicates, keyframes).
+place_pad runs through the session fixtures of conftest.py (rollouts, determinism, the expert);
+every other task is compiled once, as a reset plus two expert steps (about 25 s each on 2 CPU
+cores); success predicates and keyframes are checked on constructed states (kinematics only).
 """
 
 import dataclasses
@@ -15,7 +16,13 @@ from mujoco import mjx
 
 import envs_mjx
 from envs_mjx.chunking import execute_chunks, execute_schedule, max_decisions_for, phase_horizon_fn
-from envs_mjx.core import FINGER_TRAVEL, plan_keyframes
+from envs_mjx.expert import plan_keyframes
+
+
+@pytest.fixture(scope="session")
+def clean_envs(env_place_pad):
+    """Every task in the clean setting (place_pad: conftest.py's instance)."""
+    return {t: env_place_pad if t == "place_pad" else envs_mjx.make(t) for t in envs_mjx.list_tasks()}
 
 
 # ---------------------------------------------------------------- registry
@@ -39,11 +46,11 @@ def test_registry_errors_name_what_is_allowed():
         envs_mjx.make("place_pad", episode_length=601)
 
 
-def test_model_uses_primitive_collision_geoms_and_solver_settings():
+def test_model_uses_primitive_collision_geoms_and_solver_settings(clean_envs):
     import mujoco
 
-    for t in envs_mjx.list_tasks():
-        m = envs_mjx.make(t).mj_model
+    for env in clean_envs.values():
+        m = env.mj_model
         assert m.opt.iterations == 5 and m.opt.ls_iterations == 8
         assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
@@ -85,7 +92,7 @@ def test_step_shapes_and_counters(rollout_pair):
     states, _ = rollout_pair
     s = states[-1]
     assert np.all(np.asarray(s.info["step"]) == 5)
-    assert s.obs["proprio"].shape == (2, envs_mjx.core.PROPRIO_DIM)
+    assert s.obs["proprio"].shape == (2, envs_mjx.PROPRIO_DIM)
     assert np.all(np.isfinite(np.asarray(s.obs["objects"])))
     assert s.metrics["success"].dtype == jnp.float32
 
@@ -123,6 +130,60 @@ def test_expert_succeeds_closed_loop(env_place_pad, env_place_pad_fns):
             break
     assert np.all(np.asarray(s.metrics["success"]) == 1.0)
     assert np.all(np.asarray(s.info["step"]) < env_place_pad.episode_length)
+
+
+def _reset_and_two_steps(env, place_pad_fns):
+    """States after a reset and after two expert steps, 2 envs: one compile (place_pad: none)."""
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    if env.name == "place_pad":  # the compiled functions of conftest.py, used above
+        f = place_pad_fns
+        s0 = s = f["reset"](keys)
+        for _ in range(2):
+            s = f["step"](s, f["expert"](s))
+        return s0, s
+
+    def episode(key):
+        s0 = env.reset(key)
+        s2, _ = jax.lax.scan(lambda s, _: (env.step(s, env.expert_action(s)), None), s0, None, length=2)
+        return s0, s2
+
+    return jax.jit(jax.vmap(episode))(keys)
+
+
+def test_obs_spec_is_the_documented_layout():
+    """OBS_SPEC comes from `jax.eval_shape` of a reset; it pins the layout of docs/ENVS.md."""
+    f32, i32 = jnp.float32, jnp.int32
+    assert envs_mjx.OBS_SPEC == {
+        "proprio": jax.ShapeDtypeStruct((envs_mjx.PROPRIO_DIM,), f32),
+        "objects": jax.ShapeDtypeStruct((envs_mjx.MAX_OBJECTS, envs_mjx.OBJECT_DIM), f32),
+        "object_type": jax.ShapeDtypeStruct((envs_mjx.MAX_OBJECTS,), i32),
+        "object_mask": jax.ShapeDtypeStruct((envs_mjx.MAX_OBJECTS,), jnp.bool_),
+        "task_id": jax.ShapeDtypeStruct((), i32),
+    }
+    assert list(envs_mjx.OBS_SPEC) == ["proprio", "objects", "object_type", "object_mask", "task_id"]
+    assert envs_mjx.obs_spec() is envs_mjx.OBS_SPEC  # computed once
+
+
+@pytest.mark.parametrize("task", envs_mjx.list_tasks())
+def test_every_task_resets_and_steps(task, clean_envs, env_place_pad_fns):
+    env = clean_envs[task]
+    s0, s2 = _reset_and_two_steps(env, env_place_pad_fns)
+    for k, spec in envs_mjx.OBS_SPEC.items():
+        assert s2.obs[k].shape == (2,) + spec.shape and s2.obs[k].dtype == spec.dtype, k
+    assert np.all(np.asarray(s2.info["step"]) == 2) and np.all(np.asarray(s2.metrics["steps"]) == 2)
+    assert np.all(np.asarray(s2.done) == 0) and np.all(np.asarray(s2.metrics["success"]) == 0)
+    assert np.all(np.asarray(s2.obs["task_id"]) == envs_mjx.list_tasks().index(task))
+    assert np.all(np.asarray(s2.obs["object_mask"]).sum(-1) == len(env.objects))
+    for x in (s2.obs["proprio"], s2.obs["objects"], s2.data.qpos, s2.data.qvel):
+        assert np.all(np.isfinite(np.asarray(x)))
+    assert not np.array_equal(np.asarray(s0.data.qpos), np.asarray(s2.data.qpos))  # physics ran
+    np.testing.assert_array_equal(np.asarray(s2.obs["proprio"][:, 6:11]), np.asarray(s2.info["last_action"]))
+
+
+def test_episode_length_is_a_class_attribute_of_the_task(clean_envs):
+    for t, env in clean_envs.items():
+        assert env.episode_length == type(env).default_episode_length == envs_mjx.default_config(t).episode_length
+    assert envs_mjx.make("place_pad", episode_length=40).episode_length == 40
 
 
 # ---------------------------------------------------------------- noise model
@@ -193,16 +254,16 @@ def _constructed(env, free, info_extra=None, tcp=(0.0, 0.0, 0.2), fingers=0.0, m
         ("hang_ring", {"ring": (0.1, 0.0, 0.0065)}, {"ring": (0.1, 0.0, 0.1)}, {"post": (0.1, 0.0, 0.0)}),
     ],
 )
-def test_success_predicates_on_constructed_states(task, free_ok, free_bad, mocap):
-    env = envs_mjx.make(task)
+def test_success_predicates_on_constructed_states(task, free_ok, free_bad, mocap, clean_envs):
+    env = clean_envs[task]
     assert _constructed(env, free_ok, mocap=mocap)
     assert not _constructed(env, free_bad, mocap=mocap)
     # still holding (fingers closed) is not a success
     assert not _constructed(env, free_ok, mocap=mocap, fingers=0.03)
 
 
-def test_press_buttons_success_needs_both_in_order():
-    env = envs_mjx.make("press_buttons")
+def test_press_buttons_success_needs_both_in_order(clean_envs):
+    env = clean_envs["press_buttons"]
     t, f = jnp.asarray(True), jnp.asarray(False)
     assert _constructed(env, {}, {"pressed": jnp.stack([t, t]), "wrong_order": f})
     assert not _constructed(env, {}, {"pressed": jnp.stack([t, f]), "wrong_order": f})
@@ -238,10 +299,9 @@ def test_plan_keyframes_is_consistent_under_replanning():
     np.testing.assert_allclose(np.asarray(full[29]), np.asarray(kfs[2]), atol=1e-6)
 
 
-def test_expert_chunk_timing_is_instance_independent():
+def test_expert_chunk_timing_is_instance_independent(clean_envs):
     """Keyframe times are constants of the task: two instances reach their grasp at one step."""
-    for t in envs_mjx.list_tasks():
-        env = envs_mjx.make(t)
+    for env in clean_envs.values():
         assert tuple(env.kf_times) == tuple(type(env).kf_times)
         assert max(env.kf_times) < env.episode_length
 

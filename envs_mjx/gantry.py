@@ -1,26 +1,28 @@
-"""Shared machinery of the MJX tasks: State, configs, the noise model and the gantry-arm env.
+"""The gantry arm env: model loading, ids, the observation and its noise model, reset and step.
 
-Follows MuJoCo Playground's layout (`mujoco_playground/_src/mjx_env.py`): a flax-struct `State`
-(data, obs, reward, done, metrics, info), pure `reset(key)` / `step(state, action)`, MuJoCo ids
-looked up once at construction so traced code only indexes arrays.
+`GantryEnv` implements `envs_mjx.env.Env` for a Cartesian gantry with a parallel gripper and a few
+task objects; the tasks (`envs_mjx/tasks.py`) subclass it. MuJoCo ids are looked up once at
+construction so traced code only indexes arrays (Playground's layout).
 
-Everything is unbatched; callers `jax.vmap`. Per-env randomisation (static fixture poses, object
-mass and friction) lives in `state.info` and replaces the matching `mjx.Model` fields inside
-`step`, so a vmapped step sees a batched model (Playground's in_axes trick, done per env).
+Per-env randomisation (static fixture poses, object mass and friction) lives in `state.info` and
+replaces the matching `mjx.Model` fields inside `step`, so a vmapped step sees a batched model
+(Playground's in_axes trick, done per env).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, ClassVar, Sequence
+from typing import ClassVar, Sequence
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from flax import struct
 from mujoco import mjx
+
+from envs_mjx import expert
+from envs_mjx.env import Env, EnvConfig, State
 
 ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 
@@ -51,82 +53,6 @@ ACTION_LOW = np.array([-0.45, -0.45, 0.026, -3.2, 0.0], np.float32)
 ACTION_HIGH = np.array([0.45, 0.45, 0.45, 3.2, 1.0], np.float32)
 
 
-@struct.dataclass
-class State:
-    """Playground-style env state. `info` holds the rng, the step counter and per-env fields."""
-
-    data: mjx.Data
-    obs: dict
-    reward: jax.Array
-    done: jax.Array
-    metrics: dict
-    info: dict
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Every knob of a task. `make(name, setting, **overrides)` replaces fields by name.
-
-    Noise model (per object token, per observation; d = |tcp - object centre| in metres):
-      sigma_pos = obs_pos_sigma0 + obs_pos_slope * d  (+ occlusion_pos_sigma if d < r_occ)
-      sigma_yaw = obs_yaw_sigma0 + obs_yaw_slope * d  (+ occlusion_yaw_sigma if d < r_occ)
-    with r_occ = occlusion_radius + the object's `ObjectSpec.occlusion_extra` (hang_ring only).
-    applied to x, y (z gets `obs_z_scale` times sigma_pos) and to the yaw before sin/cos.
-    """
-
-    episode_length: int = 250
-    ctrl_dt: float = 0.02
-    n_substeps: int = 4
-    # observation noise
-    obs_pos_sigma0: float = 0.002
-    obs_pos_slope: float = 0.08
-    obs_z_scale: float = 0.5
-    obs_yaw_sigma0: float = 0.02
-    obs_yaw_slope: float = 0.5
-    occlusion_radius: float = 0.04
-    occlusion_pos_sigma: float = 0.03
-    occlusion_yaw_sigma: float = 0.3
-    # actuation noise: per step N(0, action_noise) on x, y, z targets plus a per-episode bias
-    action_noise: float = 0.001
-    action_bias: float = 0.0
-    # instance sampling: pick object x in [x_near, x_far] (mirrored at random), |y| <= y_range
-    x_near: float = 0.06
-    x_far: float = 0.16
-    y_range: float = 0.10
-    yaw_range: float = 0.4
-    home_jitter: float = 0.0
-    # physical randomisation
-    mass_scale: tuple = (1.0, 1.0)
-    friction_scale: tuple = (1.0, 1.0)
-    distractors: bool = False
-    # mid-episode disturbance: object kicked with a horizontal speed in the range at a step in
-    # [disturb_start, disturb_end); probability disturb_prob per episode
-    disturb_prob: float = 0.0
-    disturb_speed: tuple = (0.3, 0.7)
-    disturb_start: int = 10
-    disturb_end: int = 40
-
-
-CLEAN = EnvConfig()
-RANDOMIZED = dataclasses.replace(
-    CLEAN,
-    obs_pos_sigma0=0.003,
-    obs_pos_slope=0.12,
-    occlusion_pos_sigma=0.04,
-    action_noise=0.002,
-    action_bias=0.003,
-    x_near=0.04,
-    x_far=0.22,
-    y_range=0.16,
-    yaw_range=0.78,
-    home_jitter=0.02,
-    mass_scale=(0.6, 1.6),
-    friction_scale=(0.7, 1.3),
-    distractors=True,
-    disturb_prob=0.5,
-)
-
-
 @dataclasses.dataclass(frozen=True)
 class ObjectSpec:
     """One observed object: MuJoCo body name, type id key, half extents for the token."""
@@ -136,16 +62,6 @@ class ObjectSpec:
     size: tuple
     free: bool  # True: has a freejoint (pose set in qpos); False: static fixture (mocap / joints)
     occlusion_extra: float = 0.0  # added to occlusion_radius for this object (large objects)
-
-
-def min_jerk(s: jax.Array) -> jax.Array:
-    """Min-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on s in [0, 1]."""
-    s = jnp.clip(s, 0.0, 1.0)
-    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-
-
-def wrap_angle(a: jax.Array) -> jax.Array:
-    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
 
 
 def quat_yaw(q: jax.Array) -> jax.Array:
@@ -158,69 +74,18 @@ def yaw_quat(yaw: jax.Array) -> jax.Array:
     return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
 
 
-def plan_keyframes(
-    step: jax.Array, times: np.ndarray, keyframes: jax.Array, last_action: jax.Array, horizon: int
-) -> jax.Array:
-    """Time-parametrised min-jerk plan through keyframes, continued from the last command.
+class GantryEnv(Env):
+    """Base class of the tasks: a gantry arm with a parallel gripper and a few task objects.
 
-    Segment k runs from `times[k]` to `times[k+1]` and ends at `keyframes[k+1]`. The segment
-    that contains `step` is finished from the last command `L` with the rest of the min-jerk
-    profile, `L + (kf - L) * (m(s) - m(s0)) / (1 - m(s0))`, so replanning every step with the same
-    keyframes reproduces the min-jerk path exactly, and a replan with new keyframes bends the path
-    from where the command is (no jump). Later segments interpolate keyframe to keyframe. After
-    the last keyframe the command settles on it over `HOLD_STEPS`.
-
-    Args:
-      step: () int, the episode step of the first planned action.
-      times: (n,) static increasing ints, keyframe times in control steps (the same for every
-        instance of a task, so critical moments fall at the same step).
-      keyframes: (n, 5) targets (x, y, z, yaw, finger) reached at those times.
-      last_action: (5,) the command applied at `step - 1`.
-      horizon: static number of actions.
-    Returns:
-      (horizon, 5) absolute targets for steps step .. step + horizon - 1.
-    """
-    n = len(times)
-    times_ext = jnp.asarray(list(times) + [10**6], jnp.int32)
-    kfs = jnp.concatenate([keyframes, keyframes[-1:]], 0)  # a hold segment after the last keyframe
-    k_now = jnp.clip(jnp.searchsorted(times_ext, step, side="right") - 1, 0, n - 1)
-    # in the hold segment the "segment" is [step, step + HOLD_STEPS)
-    t0_now = jnp.where(k_now >= n - 1, step, times_ext[k_now])
-    t1_now = jnp.where(k_now >= n - 1, step + HOLD_STEPS, times_ext[k_now + 1])
-    end_now = kfs[k_now + 1]
-    m0 = min_jerk((step - t0_now) / jnp.maximum(t1_now - t0_now, 1))
-
-    def target(tau):
-        k = jnp.clip(jnp.searchsorted(times_ext, tau, side="right") - 1, 0, n - 1)
-        current = k == k_now
-        t0 = jnp.where(current, t0_now, times_ext[k])
-        t1 = jnp.where(current, t1_now, times_ext[k + 1])
-        m = min_jerk((tau + 1 - t0) / jnp.maximum(t1 - t0, 1))
-        frac = (m - m0) / jnp.maximum(1.0 - m0, 1e-6)
-        in_current = last_action + (end_now - last_action) * frac
-        a, b = kfs[k], kfs[k + 1]
-        later = a + (b - a) * m
-        hold = kfs[n - 1]
-        out = jnp.where(current, in_current, jnp.where(k >= n - 1, hold, later))
-        return out
-
-    return jax.vmap(target)(step + jnp.arange(horizon))
-
-
-HOLD_STEPS = 10
-
-
-class GantryEnv:
-    """Base class: a gantry arm with a parallel gripper and a few task objects.
-
-    Subclasses set `name`, `xml`, `objects`, `kf_times` and implement `_sample_instance`,
-    `_keyframes`, `_success` (and optionally `_update_task_info`).
+    Subclasses set `name`, `xml`, `objects`, `kf_times`, `default_episode_length` and implement
+    `_sample_instance`, `_keyframes`, `_success` (and optionally `_update_task_info`).
     """
 
     name: ClassVar[str] = ""
     xml: ClassVar[str] = ""
     objects: ClassVar[Sequence[ObjectSpec]] = ()
     kf_times: ClassVar[Sequence[int]] = ()
+    default_episode_length: ClassVar[int]  # the step limit `make` puts into the config
     main_object: ClassVar[str] = ""  # body kicked by the mid-episode disturbance ("" = none)
     home: ClassVar[tuple] = (0.0, 0.0, 0.18)
 
@@ -238,27 +103,27 @@ class GantryEnv:
         self._mjx_model = mjx.put_model(mj, impl="jax")
         self._data0 = mjx.make_data(mj, impl="jax")
 
-        def jid(name):
-            return mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)
+        def qposadr(joint) -> int:
+            return int(mj.joint(joint).qposadr[0])
 
-        def bid(name):
-            return mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+        def free_joint(body: str):
+            return mj.joint(int(mj.body(body).jntadr[0]))
 
-        self._robot_qadr = np.array([mj.jnt_qposadr[jid(n)] for n in ("x", "y", "z", "yaw")])
-        self._finger_qadr = np.array([mj.jnt_qposadr[jid(n)] for n in ("finger_left", "finger_right")])
-        self._tcp_site = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self._robot_qadr = np.array([qposadr(n) for n in ("x", "y", "z", "yaw")], np.int32)
+        self._finger_qadr = np.array([qposadr(n) for n in ("finger_left", "finger_right")], np.int32)
+        self._tcp_site = mj.site("tcp").id
         tokens = list(self.objects) + [
             ObjectSpec(n, "distractor", (0.015, 0.015, 0.015), True) for n in self.distractor_names
         ]
         assert len(tokens) <= MAX_OBJECTS
         self._tokens = tokens
-        self._token_body = np.array([bid(o.body) for o in tokens], np.int32)
-        self._free_qadr = {o.body: mj.jnt_qposadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
-        self._free_dadr = {o.body: mj.jnt_dofadr[mj.body_jntadr[bid(o.body)]] for o in tokens if o.free}
-        self._body_id = {o.body: bid(o.body) for o in tokens}
+        self._token_body = np.array([mj.body(o.body).id for o in tokens], np.int32)
+        self._free_qadr = {o.body: int(free_joint(o.body).qposadr[0]) for o in tokens if o.free}
+        self._free_dadr = {o.body: int(free_joint(o.body).dofadr[0]) for o in tokens if o.free}
+        self._body_id = {o.body: mj.body(o.body).id for o in tokens}
         # static fixtures are mocap bodies (placed through data.mocap_pos); bodies with their own
         # joints (the buttons) are placed by the task through qpos
-        self._mocap_id = {o.body: int(mj.body_mocapid[bid(o.body)]) for o in tokens if not o.free}
+        self._mocap_id = {o.body: int(mj.body(o.body).mocapid[0]) for o in tokens if not o.free}
         self._mocap_id = {k: v for k, v in self._mocap_id.items() if v >= 0}
         sizes = np.zeros((MAX_OBJECTS, 3), np.float32)
         types = np.zeros((MAX_OBJECTS,), np.int32)
@@ -269,7 +134,7 @@ class GantryEnv:
         self._mask = np.arange(MAX_OBJECTS) < len(tokens)
         self._occ_extra = np.array([o.occlusion_extra for o in tokens], np.float32)
         # bodies and geoms whose mass / friction the randomized setting scales
-        free_bodies = [bid(o.body) for o in tokens if o.free]
+        free_bodies = [mj.body(o.body).id for o in tokens if o.free]
         self._rand_bodies = np.array(free_bodies, np.int32)
         self._rand_geoms = np.array([g for g in range(mj.ngeom) if mj.geom_bodyid[g] in free_bodies], np.int32)
         self._kf_times = np.asarray(self.kf_times, np.int32)
@@ -300,10 +165,6 @@ class GantryEnv:
 
     # ----------------------------------------------------------------- properties
     @property
-    def episode_length(self) -> int:
-        return self.config.episode_length
-
-    @property
     def action_size(self) -> int:
         return ACTION_DIM
 
@@ -312,15 +173,10 @@ class GantryEnv:
         return self._mjx_model
 
     @property
-    def observation_size(self) -> dict:
-        obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
-        return {k: v.shape for k, v in obs.items()}
-
-    # ----------------------------------------------------------------- helpers
-    @property
     def randomizes_physics(self) -> bool:
         return tuple(self.config.mass_scale) != (1.0, 1.0) or tuple(self.config.friction_scale) != (1.0, 1.0)
 
+    # ----------------------------------------------------------------- helpers
     def _model(self, info: dict) -> mjx.Model:
         """The model of this env: per-env mass / friction when the setting randomises them."""
         if not self.randomizes_physics:
@@ -338,6 +194,7 @@ class GantryEnv:
         return pos, yaw
 
     def _get_obs(self, data: mjx.Data, info: dict, key: jax.Array | None) -> dict:
+        """The observation; with `key` the object tokens get the noise model of `EnvConfig`."""
         cfg = self.config
         tcp = self.tcp(data)
         yaw = data.qpos[self._robot_qadr[3]]
@@ -475,54 +332,15 @@ class GantryEnv:
         # after done the state is frozen: chunk executors can mask by simply stepping on
         return jax.tree.map(lambda old, nw: jnp.where(state.done > 0, old, nw), state, new)
 
-    # ----------------------------------------------------------------- experts
+    # ----------------------------------------------------------------- experts (envs_mjx/expert.py)
     def expert_chunk(self, obs: dict, step: jax.Array, key: jax.Array, horizon: int, mode=None) -> jax.Array:
-        """Plans `horizon` absolute targets from an observation (noisy or true) and the step.
-
-        Without `mode` the expert picks one at random from `key` (a multi-modal policy: two
-        calls may choose different approach modes).
-        """
-        if mode is None:
-            mode = jax.random.bernoulli(key).astype(jnp.int32)
-        proprio, objects = obs["proprio"], obs["objects"]
-        kf = self._keyframes(step, proprio, objects, mode)
-        chunk = plan_keyframes(step, self._kf_times, kf, proprio[6:11], horizon)
-        return jnp.clip(chunk, self._act_low, self._act_high)
+        """`expert.expert_chunk`: `horizon` targets from an observation; `mode=None` draws one."""
+        return expert.expert_chunk(self, obs, step, key, horizon, mode)
 
     def expert_chunk_from_state(self, state: State, key: jax.Array, horizon: int, noisy: bool = True) -> jax.Array:
-        """Expert chunk from the state's (noisy) observation and the instance's mode."""
-        obs = state.obs if noisy else self.true_obs(state)
-        return self.expert_chunk(obs, state.info["step"], key, horizon, mode=state.info["mode"])
+        """`expert.expert_chunk_from_state`: from the state's (noisy) observation and mode."""
+        return expert.expert_chunk_from_state(self, state, key, horizon, noisy)
 
     def expert_action(self, state: State) -> jax.Array:
-        """Closed-loop expert: one action from the true state (used by scripts/expert_success.py)."""
-        return self.expert_chunk_from_state(state, jax.random.PRNGKey(0), 1, noisy=False)[0]
-
-
-# ------------------------------------------------------------------ shared helpers for tasks
-def obj_xy(objects, i):
-    return objects[i, 0:2]
-
-
-def obj_yaw(objects, i):
-    return jnp.arctan2(objects[i, 3], objects[i, 4])
-
-
-def square_yaw(yaw):
-    """A square object's yaw folded into [-pi/4, pi/4)."""
-    return jnp.mod(yaw + jnp.pi / 4, jnp.pi / 2) - jnp.pi / 4
-
-
-def nearest_equivalent(yaw, ref, period):
-    """yaw + k * period closest to ref."""
-    return yaw + period * jnp.round((ref - yaw) / period)
-
-
-def kf(xy, z, yaw, finger):
-    return jnp.concatenate([xy, jnp.stack([jnp.asarray(z, jnp.float32), yaw, jnp.asarray(finger, jnp.float32)])])
-
-
-def rot2(yaw, v):
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]])
-
+        """`expert.expert_action`: the closed-loop expert's action from the true state."""
+        return expert.expert_action(self, state)
