@@ -18,6 +18,7 @@ import os
 import shutil
 import tarfile
 import tempfile
+import time
 import zlib
 from typing import Any, NamedTuple
 
@@ -115,10 +116,24 @@ def restore_latest(checkpoints: ocp.CheckpointManager, like, log=print, step: in
         try:
             return _restore_step(checkpoints, candidate, like)
         except Exception as error:  # orbax/tensorstore raise many types; the note says which
-            log(f"skipping damaged checkpoint {checkpoints.directory}/{candidate}: {_first_line(error)}")
+            moved = _set_aside(checkpoints, candidate)
+            log(f"skipping damaged checkpoint {checkpoints.directory}/{candidate}: {_first_line(error)} "
+                f"(moved to {moved})")
     if steps:
         raise RunError(f"no readable checkpoint in {checkpoints.directory} (tried steps {steps})")
     return None
+
+
+def _set_aside(checkpoints: ocp.CheckpointManager, step: int) -> str:
+    """Moves a damaged checkpoint out of the manager's directory (so the step can be written again)
+    into `<out_dir>/damaged_checkpoints/`, kept for inspection."""
+    source = os.path.join(str(checkpoints.directory), str(step))
+    target_dir = os.path.join(os.path.dirname(str(checkpoints.directory)), "damaged_checkpoints")
+    os.makedirs(target_dir, exist_ok=True)
+    target = os.path.join(target_dir, f"{step}-{int(time.time())}")
+    shutil.move(source, target)
+    checkpoints.reload()
+    return target
 
 
 def check_manifest_matches(manifest: dict, config: BCPConfig, out_dir: str) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 from bcp_jax import checkpoint
 from bcp_jax.base.demos import atomic_write_bytes
 from bcp_jax.config import BCPConfig
-from bcp_jax.trainer import make_train_step
+from bcp_jax.trainer import make_train_step, place_state
 
 MAX_NONFINITE_STEPS = 3
 TIMING_KEYS = ("seconds",)
@@ -172,6 +172,7 @@ def train(
     else:  # seeds as a batch dimension: one program for all of them
         state = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
         step_fn = jax.jit(jax.vmap(functions.train_step))
+    state = place_state(state, mesh)  # committed like the step's outputs: the step compiles once
     unstack = (lambda tree, k: tree) if seeds == 1 else (lambda tree, k: jax.tree_util.tree_map(lambda x: x[k], tree))
 
     def save(state, step):

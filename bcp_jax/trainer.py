@@ -160,6 +160,22 @@ def data_sharding(mesh: jax.sharding.Mesh | None):
     return lambda tree: jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
 
 
+def place_state(state: TrainState, mesh: jax.sharding.Mesh | None = None) -> TrainState:
+    """Commits a fresh or restored TrainState to the devices the train step runs on (replicated
+    over the mesh, else the default device).
+
+    Why: a state built eagerly (or restored) is *uncommitted*, while the step's outputs are
+    committed as soon as the step calls a `jax.export`ed base policy; the second step then sees
+    other input shardings and XLA compiles the whole step again (34 s on an H100, minutes on a
+    CPU). Committed from the start, the step compiles once.
+    """
+    if mesh is None:
+        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    else:
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    return jax.device_put(state, sharding)
+
+
 def make_train_step(
     config: BCPConfig,
     env: Any,
@@ -293,7 +309,7 @@ def make_train_step(
                         config.optim, update_index, total_updates))
                     opt_state = opt_state._replace(hyperparams=hyper)
                     updates, opt_state = optimizer.update(grads, opt_state, params)
-                    metrics = dict(metrics, loss=loss, grad_norm=optax.global_norm(grads),
+                    metrics = dict(metrics, loss=loss, grad_norm=optax.tree.norm(grads),
                                    finite=_all_finite((loss, grads)).astype(jnp.float32))
                     return optax.apply_updates(params, updates), opt_state, metrics
 

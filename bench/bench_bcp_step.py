@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 import bcp_jax  # noqa: E402
 import envs_mjx  # noqa: E402
 from bench_envs import bench_task  # noqa: E402
-from bcp_jax.trainer import FEATURES, make_train_step  # noqa: E402
+from bcp_jax.trainer import FEATURES, make_train_step, place_state  # noqa: E402
 
 
 def expert_policy(env, horizon=50):
@@ -73,6 +73,7 @@ def bench_config(env, policy_fn, params, cfg, seeds, steps, env_only):
     else:
         init, train_step = jax.jit(jax.vmap(functions.init)), jax.jit(jax.vmap(functions.train_step))
         state = init(keys)
+    state = place_state(state)
     first = []
     for _ in range(3 + steps):
         tic = time.perf_counter()

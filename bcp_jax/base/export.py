@@ -163,12 +163,26 @@ def load_policy(name_or_path: str, expect: Mapping[str, Any] | PolicySpec | None
     _check_readable(exp, man, directory)
     obs_keys = tuple(spec.obs_shapes)
 
+    @jax.custom_batching.custom_vmap
+    def call(obs, key_data):
+        return dict(exp.call(obs, key_data))
+
+    @call.def_vmap
+    def _batched_call(axis_size, in_batched, obs, key_data):
+        # A deserialized export cannot be vmapped (e.g. over seeds): one call on the flattened
+        # batch instead. A batched key: the first one draws the noise of the whole call (each
+        # example still gets its own rows of that draw).
+        obs_batched, key_batched = in_batched
+        obs = {k: v if obs_batched[k] else jnp.broadcast_to(v, (axis_size,) + v.shape) for k, v in obs.items()}
+        out = call({k: v.reshape((-1,) + v.shape[2:]) for k, v in obs.items()}, key_data[0] if key_batched else key_data)
+        return {k: v.reshape((axis_size, -1) + v.shape[1:]) for k, v in out.items()}, {k: True for k in out}
+
     def apply(params, obs, key):
         del params
         if check_inputs:
             check_observation(obs, spec)
         key_data = jax.random.key_data(as_typed_key(key))
-        return dict(exp.call({k: obs[k] for k in obs_keys}, key_data))
+        return call({k: obs[k] for k in obs_keys}, key_data)
 
     return BasePolicy(apply, {}, spec)
 
