@@ -13,8 +13,9 @@ Each annotated frame is laid out as
     +--------------------------------+
 
 and the last frame is held (`hold_s`) with a SUCCESS / FAILURE banner. Frame j shows state
-`j * frame_step` (state 0 = after reset); a replan at step t (a chunk planned from state t) lights
-the border on states t .. t + marker_steps - 1. "chunk c" counts chunks from 1.
+`min(j * frame_step, T)` (state 0 = after reset); a replan at step t (a chunk planned from state t)
+lights the border on states t .. t + marker_steps - 1, cut one state before the next replan
+(`marked_states`). "chunk c" counts chunks from 1; "H=h" is the horizon chosen for it.
 
     write_episode_videos("out/videos", env.mj_model, [trace_fixed, trace_bcp], stem="hang_ring_ep0")
 
@@ -188,8 +189,8 @@ def annotate(
         end[lay.image_top : lay.image_top + H, lay.border : lay.border + W] = frames[-1]
         pil = Image.fromarray(end)
         draw = ImageDraw.Draw(pil)
-        band = lay.font_size + 8
-        yc = lay.image_top + H // 2
+        band = lay.font_size + 8  # across the top of the image: the scene's middle stays visible
+        yc = lay.image_top + band // 2
         draw.rectangle([lay.border, yc - band // 2, lay.border + W - 1, yc + band // 2], fill=outcome)
         label = "SUCCESS" if trace.success else "FAILURE"
         tw = draw.textlength(label, font=font)
@@ -241,24 +242,44 @@ def write_mp4(path: str, frames: np.ndarray, fps: float = 50) -> str:
 UI_COLOURS = (REPLAN_COLOUR, BORDER_IDLE, HEADER_BG, TEXT, STRIP_BG, PROGRESS, CURSOR, SUCCESS_COLOUR, FAILURE_COLOUR, SEPARATOR, (255, 255, 255))
 
 
-def gif_palette(frames: np.ndarray, colors: int = 64) -> Image.Image:
-    """One palette for the whole GIF: the overlay colours exactly, plus the scene's colours
-    (median cut over a sample of frames)."""
-    sample = np.concatenate(list(frames[:: max(1, len(frames) // 12)]), 0)
-    n_scene = colors - len(UI_COLOURS)
-    scene = Image.fromarray(sample).quantize(colors=n_scene, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-    flat = [c for rgb in UI_COLOURS for c in rgb] + scene.getpalette()[: 3 * n_scene]
-    pal = Image.new("P", (1, 1))
-    pal.putpalette(flat + [0] * (768 - len(flat)))
-    return pal
+def _rgb_key(x: np.ndarray) -> np.ndarray:
+    x = x.astype(np.int32)
+    return (x[..., 0] << 16) | (x[..., 1] << 8) | x[..., 2]
 
 
-def write_gif(path: str, frames: np.ndarray, fps: float = 25, colors: int = 64) -> str:
+def palettize(frames: np.ndarray, scene_colors: int = 96) -> list[Image.Image]:
+    """Mode-P frames sharing one palette: the overlay colours (`UI_COLOURS`) exactly, then
+    `scene_colors` colours from an octree quantization of the other pixels (median cut spends
+    them on the floor's shading and greys out small coloured objects). Pixels of an overlay colour
+    map to it; all others only to the scene colours, so the scene never borrows the replan orange."""
+    ui = np.asarray(UI_COLOURS, np.uint8)
+    ui_keys = _rgb_key(ui)
+    scene_colors = min(scene_colors, 256 - len(ui))
+    sample = frames[:: max(1, len(frames) // 16)].reshape(-1, 3)
+    sample = sample[~np.isin(_rgb_key(sample), ui_keys)]
+    if len(sample) == 0:
+        sample = np.zeros((1, 3), np.uint8)
+    scene = Image.fromarray(sample[None]).quantize(colors=scene_colors, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    n_scene = len(scene.getpalette()) // 3
+    palette = [int(c) for c in ui.reshape(-1)] + scene.getpalette()[: 3 * n_scene]
+    palette += [0] * (768 - len(palette))
+    out = []
+    for f in frames:
+        idx = np.asarray(Image.fromarray(f).quantize(palette=scene, dither=Image.Dither.NONE), np.uint8) + len(ui)
+        keys = _rgb_key(f)
+        for i, k in enumerate(ui_keys):
+            idx[keys == k] = i
+        im = Image.frombytes("P", (idx.shape[1], idx.shape[0]), idx.tobytes())
+        im.putpalette(palette)
+        out.append(im)
+    return out
+
+
+def write_gif(path: str, frames: np.ndarray, fps: float = 25, scene_colors: int = 96) -> str:
     """Looping GIF through Pillow (the library imageio uses for GIFs), with one palette for all
-    frames and no dithering, so unchanged pixels stay identical between frames and Pillow's
-    optimizer stores only what moved (about 2.5x smaller than per-frame palettes)."""
-    pal = gif_palette(frames, colors)
-    ims = [Image.fromarray(f).quantize(palette=pal, dither=Image.Dither.NONE) for f in frames]
+    frames (`palettize`) and no dithering, so unchanged pixels stay identical between frames and
+    Pillow's optimizer stores only what changed (2-3x smaller than per-frame palettes)."""
+    ims = palettize(frames, scene_colors)
     ims[0].save(path, format="GIF", save_all=True, append_images=ims[1:], duration=round(1000 / fps), loop=0, optimize=True)
     return path
 
