@@ -124,7 +124,7 @@ def main(argv=None) -> int:
         measure_inference_seconds,
     )
     from bcp_jax.horizons import validate_horizons
-    from envs_mjx.evaluation import gap_statistics, run_batched, wilson
+    from bcp_jax.stats import gap_statistics, run_batched, wilson
 
     tasks = list(envs_mjx.list_tasks()) if args.tasks == "all" else [t.strip() for t in args.tasks.split(",")]
     for task in tasks:

@@ -313,9 +313,8 @@ def phase_shift_horizon_fn(phase: jax.Array, horizon: int) -> HorizonFn:
     every later chunk E. `phase` is `()` or `(B,)` int32 in 1..E."""
 
     def horizon_fn(decision_index, features, key):
-        del key
-        batch = jax.tree_util.tree_leaves(features)[0].shape[0]
+        del features, key
         steps = jnp.where(decision_index == 0, phase, horizon)
-        return jnp.broadcast_to(steps, (batch,)).astype(jnp.int32), ()
+        return jnp.broadcast_to(steps, decision_index.shape).astype(jnp.int32), ()
 
     return horizon_fn

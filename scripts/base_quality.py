@@ -2,9 +2,9 @@
 sweep (DESIGN.md section 2) of the learned flow policy.
 
 For every policy x task x setting: episodes with fixed execution horizon E (default 50) through
-envs_mjx.chunking.execute_chunks (one base-policy call per chunk), success rate with a 95 % Wilson
+bcp_jax.rollout.chunked_rollout (one base-policy call per chunk), success rate with a 95 % Wilson
 interval. Phase sweep: first chunk executes phi actions, later chunks E; Original = SR at phi=E,
-Upper / Lower = best / worst over phi, Gap = Upper - Lower (with envs_mjx.evaluation's paired
+Upper / Lower = best / worst over phi, Gap = Upper - Lower (with bcp_jax.stats' paired
 bootstrap and held-out gap intervals).
 
   python scripts/base_quality.py                                    # shipped flow + act, all tasks
@@ -28,32 +28,25 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def make_policy_rollout(env, policy, horizon: int):
-    """jit(vmap) of ``(key, phase) -> (success, calls, executed_steps)`` with the base policy."""
-    from bcp_jax.base.export import vmappable
-    from envs_mjx.chunking import execute_chunks, max_decisions_for, phase_horizon_fn
+def make_policy_rollout(env, policy, horizon: int, phases=None):
+    """`(keys (B,), phase (B,)) -> (success, calls, executed_steps)` with the base policy at fixed
+    horizon E (the first chunk `phase` actions), through the one chunk executor."""
+    from bcp_jax.evaluation import Strategy, make_strategy_rollout
 
-    plan_one = vmappable(policy)
-    H = policy.spec.horizon
-    max_dec = max_decisions_for(env.episode_length, horizon)
+    run = make_strategy_rollout(env, policy.apply, policy.params, Strategy("fixed", horizon=horizon), [horizon],
+                                phase_values=phases or [horizon])
 
-    def rollout(key, phase):
-        k_reset, k_run = jax.random.split(key)
-        state = env.reset(k_reset)
+    def rollout(keys, phase):
+        out = run(keys, phase)
+        return out["success"], out["calls"], out["executed_steps"]
 
-        def plan(s, k):
-            return plan_one(s.obs, k)["actions"]
-
-        r = execute_chunks(env.step, plan, phase_horizon_fn(phase, horizon), state, k_run, H, max_dec)
-        return r.success, r.calls, r.executed_steps
-
-    return jax.jit(jax.vmap(rollout))
+    return rollout
 
 
 def main(argv=None) -> int:
     import envs_mjx
     from bcp_jax.base.export import load_policy
-    from envs_mjx.evaluation import gap_statistics, instance_keys, run_batched, wilson
+    from bcp_jax.stats import gap_statistics, instance_keys, run_batched, wilson
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policies", nargs="+", default=["flow", "act"], help="shipped names or export dirs")
@@ -114,7 +107,7 @@ def main(argv=None) -> int:
             env = envs_mjx.make(task, setting)
             for name, policy in policies.items():
                 t0 = time.time()
-                fn = make_policy_rollout(env, policy, args.horizon)
+                fn = make_policy_rollout(env, policy, args.horizon, phases=[args.horizon, *(args.phases or [])])
                 keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
                 succ, calls, steps = run_batched(fn, keys, np.full(args.episodes, args.horizon, np.int32), batch_size=args.batch)
                 lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
@@ -164,7 +157,7 @@ def plot_phase_sweep(results: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from envs_mjx.evaluation import wilson
+    from bcp_jax.stats import wilson
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for r in results["phase_sweep"]:

@@ -22,13 +22,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 import envs_mjx  # noqa: E402
-from envs_mjx.evaluation import (  # noqa: E402
-    gap_statistics,
-    instance_keys,
-    make_expert_rollout,
-    run_batched,
-    wilson,
-)
+from bcp_jax.expert_chunker import make_expert_rollout  # noqa: E402
+from bcp_jax.stats import gap_statistics, instance_keys, run_batched, wilson  # noqa: E402
 
 
 def main(argv=None):

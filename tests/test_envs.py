@@ -11,11 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
 from mujoco import mjx
 
 import envs_mjx
-from envs_mjx.chunking import execute_chunks, execute_schedule, max_decisions_for, phase_horizon_fn
 from envs_mjx.expert import plan_keyframes
 
 
@@ -304,35 +302,3 @@ def test_expert_chunk_timing_is_instance_independent(clean_envs):
     for env in clean_envs.values():
         assert tuple(env.kf_times) == tuple(type(env).kf_times)
         assert max(env.kf_times) < env.episode_length
-
-
-@struct.dataclass
-class _Counter:
-    """A minimal env state for executor semantics: done after `limit` steps."""
-
-    x: jax.Array
-    done: jax.Array
-    metrics: dict
-    limit: int = struct.field(pytree_node=False, default=7)
-
-
-def _counter_step(s, a):
-    x = s.x + a[0]
-    done = jnp.maximum(s.done, (x >= s.limit).astype(jnp.float32))
-    new = _Counter(x, done, {"success": done}, s.limit)
-    return jax.tree.map(lambda o, n: jnp.where(s.done > 0, o, n), s, new)
-
-
-@pytest.mark.parametrize("phase", [1, 3, 5])
-def test_chunk_executors_phase_semantics(phase):
-    s0 = _Counter(jnp.zeros(()), jnp.zeros(()), {"success": jnp.zeros(())}, 7)
-    plan = lambda s, k: jnp.ones((5, 1))
-    hfn = phase_horizon_fn(phase, 5)
-    a = jax.jit(lambda s: execute_chunks(_counter_step, plan, hfn, s, jax.random.PRNGKey(0), 5, max_decisions_for(20, 5)))(s0)
-    b = jax.jit(lambda s: execute_schedule(_counter_step, plan, hfn, s, jax.random.PRNGKey(0), 5, 20))(s0)
-    # the episode ends at step 7: the rest of the prefix is not executed, no calls after done
-    assert int(a.executed_steps) == int(b.executed_steps) == 7
-    expected_calls = 1 + -(-(7 - phase) // 5)
-    assert int(a.calls) == int(b.calls) == expected_calls
-    assert float(a.success) == float(b.success) == 1.0
-    assert int(a.horizons[0]) == phase and int(a.horizons[1]) == 5

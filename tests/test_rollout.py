@@ -1,6 +1,8 @@
 """Chunked rollouts and the BCP training step on a real MJX task.
 
-Compiled functions are built once per module (each MJX compile costs tens of seconds on 2 cores).
+The executor (`bcp_jax.rollout.chunked_rollout`) is checked episode by episode against the
+lockstep design it replaced (tests/lockstep_reference.py). Compiled functions are built once per
+module (each MJX compile costs tens of seconds on 2 cores).
 """
 
 import jax
@@ -10,8 +12,10 @@ import pytest
 
 import bcp_jax
 import envs_mjx
-from bcp_jax.rollout import chunked_rollout, num_decisions_needed, phase_shift_horizon_fn
+from bcp_jax.rollout import block_size_for, chunked_rollout, num_decisions_needed, phase_shift_horizon_fn
 from bcp_jax.trainer import make_train_step
+from flax import struct
+from lockstep_reference import lockstep_rollout
 
 SHORT_EPISODE = 40
 
@@ -96,19 +100,143 @@ def test_rollout_is_deterministic(phase_rollout):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+# ----------------------------------------------------------------------------- executor vs lockstep
+
+
+@struct.dataclass
+class _Counter:
+    """A minimal env state for executor semantics: done after `limit` steps."""
+
+    x: jax.Array
+    done: jax.Array
+    metrics: dict
+
+
+def _counter_step(limits):
+    def step(s, a):
+        x = s.x + a[:, 0]
+        done = jnp.maximum(s.done, (x >= limits).astype(jnp.float32))
+        new = _Counter(x, done, {"success": done})
+        return jax.tree.map(lambda o, n: jnp.where(s.done > 0, o, n), s, new)
+
+    return step
+
+
+@pytest.mark.parametrize("block_size", [1, 5])
+def test_an_episode_ending_mid_prefix_executes_and_counts_nothing_more(block_size):
+    limits = jnp.array([7.0, 7.0, 7.0, 12.0])
+    phases = jnp.array([1, 3, 5, 5], jnp.int32)
+    s0 = _Counter(jnp.zeros(4), jnp.zeros(4), {"success": jnp.zeros(4)})
+    plan = lambda s, k: (jnp.ones((4, 5, 1)), ())
+    hfn = phase_shift_horizon_fn(phases, 5)
+    new = jax.jit(lambda s: chunked_rollout(_counter_step(limits), plan, hfn, s, jax.random.key(0), 8,
+                                            block_size=block_size))(s0)
+    old = jax.jit(lambda s: lockstep_rollout(_counter_step(limits), plan, hfn, s, jax.random.key(0), 8))(s0)
+    np.testing.assert_array_equal(np.asarray(new.executed_steps), [7, 7, 7, 12])
+    np.testing.assert_array_equal(np.asarray(new.calls), [1 + -(-(7 - p) // 5) for p in (1, 3, 5)] + [3])
+    for a, b in zip((new.success, new.calls, new.executed_steps, new.steps_chosen, new.decision_mask), old):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def make_deterministic_expert(env, horizon=50):
+    """The scripted expert planning from the true state with the instance's own mode: the same
+    observation always gives the same chunk, so both executors must agree episode by episode."""
+
+    def plan_fn(states, key):
+        del key
+        chunk = jax.vmap(lambda s: env.expert_chunk_from_state(s, jax.random.key(0), horizon, noisy=False))(states)
+        return chunk, {"actions": chunk}
+
+    return plan_fn
+
+
+@pytest.fixture(scope="module")
+def both_executors(env_place_pad):
+    env = env_place_pad
+    step_fn, plan_fn = jax.vmap(env.step), make_deterministic_expert(env)
+    num_decisions = num_decisions_needed(env.episode_length, 15, 1)
+
+    def horizon_fn(phases):
+        # phase-shifted first chunk, then horizons that change with the decision index
+        return lambda index, features, key: (jnp.where(index == 0, phases, 15 + 5 * (index % 8)), ())
+
+    @jax.jit
+    def new(keys, phases):
+        states = jax.vmap(env.reset)(keys)
+        return chunked_rollout(step_fn, plan_fn, horizon_fn(phases), states, jax.random.key(1), num_decisions,
+                               block_size=1, max_steps=env.episode_length)
+
+    @jax.jit
+    def old(keys, phases):
+        states = jax.vmap(env.reset)(keys)
+        return lockstep_rollout(step_fn, plan_fn, horizon_fn(phases), states, jax.random.key(1), num_decisions)
+
+    return new, old
+
+
+def test_executor_matches_the_lockstep_design_episode_by_episode(both_executors):
+    new, old = both_executors
+    keys = jax.random.split(jax.random.key(11), 6)
+    phases = jnp.array([1, 7, 15, 25, 50, 33], jnp.int32)
+    a, b = new(keys, phases), old(keys, phases)
+    success, calls, executed, chosen, made = (np.asarray(x) for x in b)
+    assert success.sum() >= 1  # episodes that end by success, mid-prefix
+    np.testing.assert_array_equal(np.asarray(a.success), success)
+    np.testing.assert_array_equal(np.asarray(a.calls), calls)
+    np.testing.assert_array_equal(np.asarray(a.executed_steps), executed)
+    np.testing.assert_array_equal(np.asarray(a.steps_chosen), chosen)
+    np.testing.assert_array_equal(np.asarray(a.decision_mask), made)
+    # it simulated what it executed: the loop ran until the longest episode ended, no longer
+    assert int(a.simulated_steps) == executed.max()
+
+
+def test_trace_marks_every_replan(short_env):
+    step_fn = jax.vmap(short_env.step)
+
+    def plan_fn(states, key):
+        out = hold_policy(None, states.obs, key)
+        return out["actions"], out
+
+    phases = jnp.array([3, 10], jnp.int32)
+    result = jax.jit(lambda keys: chunked_rollout(
+        step_fn, plan_fn, phase_shift_horizon_fn(phases, 10), jax.vmap(short_env.reset)(keys), jax.random.key(0),
+        num_decisions_needed(SHORT_EPISODE, 10, 1), block_size=1, max_steps=SHORT_EPISODE,
+        trace_fn=lambda s: {"qpos": s.data.qpos}))(jax.random.split(jax.random.key(2), 2))
+    trace = result.trace
+    assert trace.states["qpos"].shape[:2] == (2, SHORT_EPISODE + 1)
+    replans = [np.flatnonzero(np.asarray(trace.replan[b])).tolist() for b in range(2)]
+    assert replans == [[0, 3, 13, 23, 33], [0, 10, 20, 30]]
+    assert np.asarray(trace.executed).all()
+    np.testing.assert_array_equal(np.asarray(trace.chunk_index[0, :4]), [0, 0, 0, 1])
+    np.testing.assert_array_equal(np.asarray(trace.horizon[0, :4]), [3, 3, 3, 10])
+    assert int(result.calls[0]) == 5 and int(result.calls[1]) == 4
+
+
+def test_block_size_is_the_gcd_of_the_horizons():
+    assert block_size_for((15, 20, 25, 30, 35, 40, 45, 50, 50)) == 5
+    assert block_size_for((20, 30, 40, 50)) == 10
+    assert block_size_for((50, 1)) == 1
+    with pytest.raises(ValueError):
+        block_size_for((0, 5))
+
+
+# ----------------------------------------------------------------------------- the train step on MJX
+
+
 def _tiny_config(*extra):
     return bcp_jax.load_config(
         bcp_jax.BCPConfig,
         None,
-        ["head.width=16", "head.num_heads=2", "head.num_layers=1", "grpo.group_size=4", "grpo.batch_decisions=32", *extra],
+        ["head.width=16", "head.num_heads=2", "head.num_layers=1", "grpo.group_size=4", "grpo.batch_decisions=32",
+         "grpo.rollout_epochs=1", *extra],
     )
 
 
 @pytest.fixture(scope="module")
 def expert_training():
     env = envs_mjx.make("place_pad")
-    init, train_step, _ = make_train_step(_tiny_config(), env, make_expert_policy(env), None, num_instances=4)
-    return init, jax.jit(train_step), env
+    functions = make_train_step(_tiny_config(), env, make_expert_policy(env), None, num_instances=4)
+    return functions.init, jax.jit(functions.train_step), env
 
 
 def test_train_step_runs_scores_and_is_deterministic(expert_training):
@@ -134,9 +262,9 @@ def test_train_step_runs_scores_and_is_deterministic(expert_training):
 
 
 def test_all_failed_groups_leave_the_head_unchanged(short_env):
-    init, train_step, _ = make_train_step(_tiny_config("grpo.group_size=2"), short_env, hold_policy, None, num_instances=2)
-    state = init(jax.random.key(1))
-    new_state, metrics = jax.jit(train_step)(state)
+    functions = make_train_step(_tiny_config("grpo.group_size=2"), short_env, hold_policy, None, num_instances=2)
+    state = functions.init(jax.random.key(1))
+    new_state, metrics = jax.jit(functions.train_step)(state)
     assert float(metrics["charts/valid_groups"]) == 0.0
     assert float(metrics["losses/num_decisions"]) == 0.0
     for before, after in zip(jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(new_state.params)):

@@ -1,8 +1,8 @@
-"""Batched expert evaluation used by scripts/expert_success.py and scripts/phase_sweep_expert.py.
+"""Batched runs and the interval statistics shared by eval.py and the scripts.
 
-One compiled function per task runs episodes that differ only in data: the instance key, the
-first-chunk length (phase), the later-chunk length (horizon) and whether the expert reads the
-noisy observation (expert chunker) or the true state (closed-loop expert, phase = horizon = 1).
+`run_batched` runs a compiled episode function over fixed-size batches (one compile); `wilson`
+is the success rate's 95 % interval; `gap_statistics` the phase sweep's gap with bootstrap and
+held-out intervals; `mcnemar` the paired test of two strategies on the same instances.
 """
 
 from __future__ import annotations
@@ -12,30 +12,6 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from envs_mjx.chunking import execute_schedule
-
-CHUNK_SIZE = 50  # H of the expert chunker (paper: 50 actions = 1 s at 50 Hz)
-
-
-def make_expert_rollout(env, chunk_size: int = CHUNK_SIZE):
-    """jit(vmap) of `(key, phase, horizon, noisy) -> (success, calls, executed_steps)`."""
-
-    def rollout(key, phase, horizon, noisy):
-        k_reset, k_run = jax.random.split(key)
-        state = env.reset(k_reset)
-
-        def plan(s, k):
-            obs = jax.tree.map(lambda a, b: jnp.where(noisy, a, b), s.obs, env.true_obs(s))
-            return env.expert_chunk(obs, s.info["step"], k, chunk_size, mode=s.info["mode"])
-
-        def horizon_fn(idx, k):
-            return jnp.where(idx == 0, phase, horizon)
-
-        r = execute_schedule(env.step, plan, horizon_fn, state, k_run, chunk_size, env.episode_length)
-        return r.success, r.calls, r.executed_steps
-
-    return jax.jit(jax.vmap(rollout))
 
 
 def run_batched(fn, *arrays, batch_size: int):
@@ -105,3 +81,18 @@ def gap_statistics(success: np.ndarray, seed: int = 0, n_boot: int = 2000) -> di
         "held_out_lo": float(d.mean() - 1.96 * se),
         "held_out_hi": float(d.mean() + 1.96 * se),
     }
+
+
+def mcnemar(success_a: np.ndarray, success_b: np.ndarray) -> dict:
+    """Exact McNemar test of two strategies on the same (paired) instances.
+
+    b = instances where only A succeeded, c = only B; p = two-sided binomial test of b against
+    b + c at 1/2. Returns {"only_a", "only_b", "p_value", "difference"} (difference = SR_A - SR_B).
+    """
+    from scipy import stats as scipy_stats
+
+    a, b = np.asarray(success_a) > 0.5, np.asarray(success_b) > 0.5
+    only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    n = only_a + only_b
+    p_value = 1.0 if n == 0 else float(scipy_stats.binomtest(only_a, n, 0.5).pvalue)
+    return {"only_a": only_a, "only_b": only_b, "p_value": p_value, "difference": float(a.mean() - b.mean())}
