@@ -189,12 +189,6 @@ def cmd_bcp(args) -> int:
 
         jax.distributed.initialize()
     import jax
-    from tqdm import tqdm
-
-    import envs_mjx
-    from bcp_jax import checkpoint
-    from bcp_jax.base.export import read_policy_manifest
-    from bcp_jax.trainer import train
 
     config_path = args.config
     if config_path is None:
@@ -207,6 +201,13 @@ def cmd_bcp(args) -> int:
                   "configs/default.toml", flush=True)
     cfg = load_config(BCPConfig, config_path, args.overrides)  # validated before anything compiles
     avoid_cpu_lapack_deadlock(cfg.setting == "randomized")
+    from tqdm import tqdm
+
+    import envs_mjx  # after the first line: mujoco prints on import
+    from bcp_jax import checkpoint
+    from bcp_jax.base.export import read_policy_manifest
+    from bcp_jax.trainer import train
+
     if cfg.task not in envs_mjx.list_tasks():
         raise ConfigError(f"task={cfg.task!r} is not allowed; allowed: {', '.join(envs_mjx.list_tasks())}")
     if args.resume_from:
@@ -214,7 +215,7 @@ def cmd_bcp(args) -> int:
         tqdm.write(f"unpacked {args.resume_from} into {cfg.out_dir}")
     t0 = time.time()
     policy, base_path = _ensure_base_policy(cfg, tqdm.write)
-    env = envs_mjx.make(cfg.task, cfg.setting)
+    env = envs_mjx.make(cfg.task, cfg.setting, **({"episode_length": cfg.episode_length} if cfg.episode_length else {}))
     episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
     tqdm.write(f"BCP on {cfg.task} ({cfg.setting}): {cfg.grpo.rollout_epochs} rollout epochs x "
                f"{cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size} = {episodes} episodes per step, "

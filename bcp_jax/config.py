@@ -167,6 +167,8 @@ class BCPConfig:
     out_dir: str = "runs/default"
     checkpoint_every: int = 10
     """Training steps between orbax checkpoints (and at the end)."""
+    episode_length: int = 0
+    """Step limit of the task's episodes; 0 = the task's own (quick looks and tests use less)."""
     seeds: int = 1
     """Seeds trained at once on one device (jax.vmap); seed k uses seed + k."""
     data_parallel: bool = True
@@ -175,6 +177,7 @@ class BCPConfig:
     def validate(self, prefix: str = "") -> None:
         _check_range(f"{prefix}seed", self.seed, low=0)
         _check_range(f"{prefix}seeds", self.seeds, low=1)
+        _check_range(f"{prefix}episode_length", self.episode_length, low=0)
         _check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
         _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         for field in ("head", "horizons", "reward", "grpo", "optim"):

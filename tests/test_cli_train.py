@@ -1,0 +1,57 @@
+"""`train.py` end to end: a tiny real run on MJX with the shipped flow base, and the one-line
+errors a user meets first (bad key, missing base policy, damaged archive)."""
+
+import json
+
+import train
+
+
+def _tiny(tmp_path, *extra):
+    return ["task=place_pad", "episode_length=40", "grpo.instances_per_step=1", "grpo.group_size=2",
+            "grpo.rollout_epochs=1", "grpo.batch_decisions=16", "head.width=16", "head.num_heads=2",
+            "head.num_layers=1", "optim.train_steps=2", "checkpoint_every=1", f"out_dir={json.dumps(str(tmp_path / 'run'))}",
+            *extra]
+
+
+def test_train_main_runs_resumes_and_archives(tmp_path, capsys):
+    archive = tmp_path / "run.tar.gz"
+    assert train.main(["--config", "configs/cpu.toml", "--archive", str(archive), *_tiny(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "finished at step 2 of 2" in out
+    rows = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["step"] for r in rows] == [1, 2]
+    assert (tmp_path / "run" / "training.png").stat().st_size > 0 and archive.stat().st_size > 0
+    # resume from the archive into a new directory and go one step further
+    more = _tiny(tmp_path, "optim.train_steps=3", f"out_dir={json.dumps(str(tmp_path / 'again'))}")
+    assert train.main(["--config", "configs/cpu.toml", "--resume-from", str(archive), *more]) == 0
+    rows = (tmp_path / "again" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["step"] for r in rows] == [1, 2, 3]
+
+
+def test_without_an_accelerator_the_cpu_config_is_announced_first(capsys):
+    assert train.main(["optim.train_steps=0"]) == 2  # refused by validation right after the announcement
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[0].startswith("train.py: no accelerator found, so this runs configs/cpu.toml")
+    assert "--config configs/default.toml" in captured.out
+    assert "optim.train_steps=0 must be >= 1" in captured.err
+
+
+def test_one_line_errors(tmp_path, capsys):
+    assert train.main(["--config", "configs/cpu.toml", "base_policy=/no/such/policy", *_tiny(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "/no/such/policy" in err and len(err.splitlines()) == 1
+    bad = tmp_path / "bad.tar.gz"
+    bad.write_bytes(b"not an archive")
+    assert train.main(["--config", "configs/cpu.toml", "--resume-from", str(bad), *_tiny(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and len(err.splitlines()) == 1
+    assert train.main(["--config", "configs/cpu.toml", "grpo.no_such_key=1"]) == 2
+    assert "unknown config key grpo.no_such_key" in capsys.readouterr().err
+
+
+def test_show_config_lists_every_key_with_its_doc(capsys):
+    assert train.main(["--show-config"]) == 0
+    out = capsys.readouterr().out
+    for key in ("grpo.rollout_epochs: int = 4", "optim.schedule: str = 'constant'", "seeds: int = 1"):
+        assert key in out
+    assert "micro_batch" not in out
