@@ -27,7 +27,7 @@ import numpy as np
 from bcp_jax import checkpoint
 from bcp_jax.base.demos import atomic_write_bytes
 from bcp_jax.config import BCPConfig
-from bcp_jax.trainer import make_train_step, place_state
+from bcp_jax.trainer import data_mesh, make_train_step, place_state
 
 MAX_NONFINITE_STEPS = 3
 TIMING_KEYS = ("seconds",)
@@ -106,7 +106,7 @@ def default_mesh(cfg: BCPConfig):
     devices = jax.devices()
     if not cfg.data_parallel or len(devices) == 1 or cfg.seeds > 1:
         return None
-    return jax.make_mesh((len(devices),), ("data",))
+    return data_mesh(devices)
 
 
 def train(

@@ -30,6 +30,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -149,6 +150,13 @@ def minibatches(decisions: Decision, key: jax.Array, batch_size: int) -> Decisio
 def _all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def data_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D mesh named "data" over `devices` (default: all visible), with an automatically
+    partitioned axis: the env batch is split over it and XLA inserts the reductions."""
+    devices = list(jax.devices() if devices is None else devices)
+    return jax.sharding.Mesh(np.asarray(devices), ("data",), axis_types=(jax.sharding.AxisType.Auto,))
 
 
 def data_sharding(mesh: jax.sharding.Mesh | None):

@@ -194,11 +194,11 @@ def test_data_parallel_equals_one_device():
         sys.path.insert(0, {TESTS!r})
         import jax, numpy as np, bcp_jax
         import synthetic_env as se
-        from bcp_jax.trainer import make_train_step
+        from bcp_jax.trainer import data_mesh, make_train_step
         assert len(jax.devices()) == 2, jax.devices()
         cfg = bcp_jax.load_config(bcp_jax.BCPConfig, None, {SYNTHETIC!r} + ["grpo.instances_per_step=2"])
         out = []
-        for mesh in (None, jax.make_mesh((2,), ("data",))):
+        for mesh in (None, data_mesh()):
             f = make_train_step(cfg, se.JumpingGoalEnv(), se.base_policy, None, mesh=mesh)
             step = jax.jit(f.train_step)
             state = f.init(jax.random.key(0))
