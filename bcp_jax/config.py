@@ -112,6 +112,10 @@ class GRPOConfig:
     update_epochs: int = 2
     batch_decisions: int = 512
     """Global batch size, in decisions."""
+    plan_batch: int = -1
+    """Envs per base-policy call at a block boundary of the rollout: only the envs whose prefix ran
+    out are planned, in passes of this many (-1 = a quarter of the env batch, 0 = always the whole
+    batch). Changes speed only (and which noise a stochastic base draws)."""
     rollout_epochs: int = 4
     """Paper: 4; each step collects rollout_epochs x instances_per_step x G episodes."""
 
@@ -129,6 +133,7 @@ class GRPOConfig:
         _check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
         _check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
         _check_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
+        _check_range(f"{prefix}.plan_batch", self.plan_batch, low=-1)
 
 
 @dataclasses.dataclass(frozen=True)

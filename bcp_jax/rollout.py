@@ -149,6 +149,7 @@ def chunked_rollout(
     block_size: int = 1,
     max_steps: int | None = None,
     trace_fn: TraceFn | None = None,
+    plan_batch_size: int | None = None,
 ) -> RolloutResult:
     """Runs chunked episodes on a batch of env states until every one has ended.
 
@@ -168,6 +169,11 @@ def chunked_rollout(
         by themselves at the env's step limit, so this only guards a step_fn that never ends.
       trace_fn: if given, `trace_fn(states)` is recorded after reset and after every control step
         (for videos); needs `max_steps`.
+      plan_batch_size: K (static). None plans on the whole batch at a boundary; K < B gathers the
+        envs that need a chunk into passes of K (as many as needed) and runs the planner on those
+        only, scattering chunks and features back. `horizon_fn` still sees the whole batch (its
+        rows for the other envs are ignored). Same results for a deterministic planner; cheaper
+        when few envs replan at once (training: about 1 in 5 at a boundary).
     Returns:
       RolloutResult.
     """
@@ -201,6 +207,36 @@ def chunked_rollout(
         steps = jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon)
         return chunk.astype(chunk_shape.dtype), steps, record
 
+    compact = plan_batch_size is not None and plan_batch_size < batch
+    if compact:
+        k_batch = int(plan_batch_size)
+        if k_batch < 1:
+            raise ValueError(f"plan_batch_size must be >= 1, got {plan_batch_size}")
+        padded = -(-batch // k_batch) * k_batch
+        chunk_dtype = chunk_shape.dtype
+
+        def plan_compacted(states, decisions, need, block_key):
+            """Planner passes over the envs in `need` only, K at a time."""
+            plan_key, horizon_key = jax.random.split(block_key)
+            count = jnp.sum(need.astype(jnp.int32))
+            order = jnp.argsort(jnp.where(need, 0, 1), stable=True)  # the needing envs first
+            order = jnp.concatenate([order, jnp.zeros((padded - batch,), order.dtype)])
+            buffers = (jnp.zeros(chunk_shape.shape, chunk_dtype), zeros(feature_shapes, (batch,)))
+
+            def one_pass(p, buffers):
+                rows_p = jax.lax.dynamic_slice(order, (p * k_batch,), (k_batch,))
+                valid = p * k_batch + jnp.arange(k_batch) < count
+                sub = jax.tree_util.tree_map(lambda x: x[rows_p], states)
+                chunk, features = plan_fn(sub, jax.random.fold_in(plan_key, p))
+                target = jnp.where(valid, rows_p, batch)  # out of range: dropped
+                return jax.tree_util.tree_map(lambda buf, v: buf.at[target].set(v.astype(buf.dtype), mode="drop"),
+                                              buffers, (chunk, features))
+
+            chunk, features = jax.lax.fori_loop(0, -(-count // k_batch), one_pass, buffers)
+            steps, record = horizon_fn(decisions, features, horizon_key)
+            steps = jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon)
+            return chunk, steps, record
+
     def skip(states, decisions, block_key):
         del states, decisions, block_key
         return (jnp.zeros(chunk_shape.shape, chunk_shape.dtype), jnp.ones((batch,), jnp.int32),
@@ -213,7 +249,11 @@ def chunked_rollout(
         stalled = carry.stalled | (live & out_of_prefix & (carry.decisions >= num_decisions))
         need = live & out_of_prefix & (carry.decisions < num_decisions)
         any_need = jnp.any(need)
-        chunk, steps, record = jax.lax.cond(any_need, plan, skip, carry.state, carry.decisions, block_key)
+        if compact:
+            chunk, steps, record = jax.lax.cond(
+                any_need, plan_compacted, lambda s, d, n, k: skip(s, d, k), carry.state, carry.decisions, need, block_key)
+        else:
+            chunk, steps, record = jax.lax.cond(any_need, plan, skip, carry.state, carry.decisions, block_key)
         slot = jnp.where(need, carry.decisions, num_decisions)  # out of range: dropped
         steps_chosen = carry.steps_chosen.at[rows, slot].set(steps, mode="drop")
         records = jax.tree_util.tree_map(lambda buf, new: buf.at[rows, slot].set(new, mode="drop"),

@@ -223,6 +223,7 @@ def make_train_step(
                          f"(rollout_epochs x instances x G = {num_envs}) to be a multiple of {mesh.devices.size}")
     num_decisions = num_decisions_needed(episode_length, min(candidates[0], reference_steps))
     block_size = block_size_for((*candidates, reference_steps))
+    plan_batch = {-1: max(1, -(-num_envs // 4)), 0: None}.get(grpo.plan_batch, grpo.plan_batch)
     is_reference = (jnp.arange(num_envs) % group) == group - 1  # last member of every group
     step_fn = jax.vmap(env.step)
     shard = data_sharding(mesh)
@@ -259,7 +260,7 @@ def make_train_step(
             return steps, {"index": decision.index, "logp_old": decision.log_prob, **features}
 
         return chunked_rollout(step_fn, plan_fn, horizon_fn, states, rollout_key, num_decisions,
-                               block_size=block_size, max_steps=episode_length)
+                               block_size=block_size, max_steps=episode_length, plan_batch_size=plan_batch)
 
     # ------------------------------------------------------------------ 3. rewards and advantages
     def score(result: RolloutResult):

@@ -122,15 +122,15 @@ def _counter_step(limits):
     return step
 
 
-@pytest.mark.parametrize("block_size", [1, 5])
-def test_an_episode_ending_mid_prefix_executes_and_counts_nothing_more(block_size):
+@pytest.mark.parametrize("block_size, plan_batch_size", [(1, None), (5, None), (1, 2), (5, 1)])
+def test_an_episode_ending_mid_prefix_executes_and_counts_nothing_more(block_size, plan_batch_size):
     limits = jnp.array([7.0, 7.0, 7.0, 12.0])
     phases = jnp.array([1, 3, 5, 5], jnp.int32)
     s0 = _Counter(jnp.zeros(4), jnp.zeros(4), {"success": jnp.zeros(4)})
-    plan = lambda s, k: (jnp.ones((4, 5, 1)), ())
+    plan = lambda s, k: (jnp.ones(s.x.shape + (5, 1)), ())
     hfn = phase_shift_horizon_fn(phases, 5)
     new = jax.jit(lambda s: chunked_rollout(_counter_step(limits), plan, hfn, s, jax.random.key(0), 8,
-                                            block_size=block_size))(s0)
+                                            block_size=block_size, plan_batch_size=plan_batch_size))(s0)
     old = jax.jit(lambda s: lockstep_rollout(_counter_step(limits), plan, hfn, s, jax.random.key(0), 8))(s0)
     np.testing.assert_array_equal(np.asarray(new.executed_steps), [7, 7, 7, 12])
     np.testing.assert_array_equal(np.asarray(new.calls), [1 + -(-(7 - p) // 5) for p in (1, 3, 5)] + [3])

@@ -113,6 +113,18 @@ def test_rollout_epochs_multiply_the_episodes():
     assert int(result.simulated_steps) == -(-longest // 5) * 5
 
 
+def test_planning_only_the_envs_that_replan_changes_nothing():
+    """plan_batch (compacted planner passes) against the whole-batch planner: same episodes."""
+    env, results = se.JumpingGoalEnv(), []
+    for plan_batch in (0, 3):
+        functions = make_train_step(synthetic_config("grpo.instances_per_step=2", f"grpo.plan_batch={plan_batch}"),
+                                    env, se.base_policy, None)
+        results.append(jax.jit(functions.rollout)(functions.init(jax.random.key(0)).params, jax.random.key(4)))
+    for name in ("success", "calls", "executed_steps", "steps_chosen", "decision_mask"):
+        np.testing.assert_array_equal(np.asarray(getattr(results[0], name)), np.asarray(getattr(results[1], name)))
+    leaves_equal(results[0].records, results[1].records)
+
+
 def test_a_non_finite_step_is_not_applied():
     def nan_policy(params, obs, key):
         out = se.base_policy(params, obs, key)
