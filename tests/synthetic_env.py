@@ -7,9 +7,9 @@ current goal and the time to the jump, `delta = t_jump - t`. The episode ends at
 at a step in [t_jump, t_jump + SLACK - 1] (a chunk planned before the jump aims at the old goal).
 
 Closed form, for candidates that are multiples of 5 and SLACK = 6: at a decision with
-`delta >= 0` the fewest-calls successful choice is the largest candidate e <= delta + SLACK - 1
+`delta > 0` the fewest-calls successful choice is the largest candidate e <= delta + SLACK - 1
 (any window of SLACK consecutive steps contains a multiple of 5, so the rest stays solvable);
-after the jump (`delta < 0`) any horizon succeeds, so the longest is best. `optimal_horizon`
+at or after the jump (`delta <= 0`) any horizon succeeds, so the longest is best. `optimal_horizon`
 computes it.
 """
 
@@ -73,8 +73,10 @@ def base_policy(params, obs, key):
 
 
 def optimal_horizon(delta):
-    """The fewest-calls successful horizon at a decision `delta` steps before the jump."""
-    limit = jnp.where(delta >= 0, delta + SLACK - 1, HORIZON)
+    """The fewest-calls successful horizon at a decision `delta` steps before the jump (any
+    shape). At `delta <= 0` the plan already sees the new goal: the longest horizon is best."""
+    delta = jnp.asarray(delta)
+    limit = jnp.where(delta > 0, delta + SLACK - 1, HORIZON)[..., None]
     candidates = jnp.asarray(CANDIDATES)
     return jnp.max(jnp.where(candidates <= limit, candidates, candidates[0]), axis=-1)
 
