@@ -182,10 +182,9 @@ def chunked_rollout(
     batch = state.done.shape[0]
     chunk_shape, feature_shapes = jax.eval_shape(plan_fn, state, key)
     horizon = chunk_shape.shape[1]
-    steps_shape, record_shapes = jax.eval_shape(
+    _, record_shapes = jax.eval_shape(
         lambda f, k: horizon_fn(jnp.zeros((batch,), jnp.int32), f, k), feature_shapes, key
     )
-    del steps_shape
     if max_steps is None:
         if trace_fn is not None:
             raise ValueError("trace_fn needs max_steps (the episode's step limit)")
@@ -199,12 +198,16 @@ def chunked_rollout(
     def running(carry: _Carry) -> jax.Array:
         return (carry.state.done <= 0) & ~carry.stalled
 
-    def plan(states, decisions, block_key):
+    def decide_horizons(decisions, features, horizon_key):
+        steps, record = horizon_fn(decisions, features, horizon_key)
+        return jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon), record
+
+    def plan(states, decisions, need, block_key):
         """A chunk, features and horizon for every env (one planner call on the batch)."""
+        del need
         plan_key, horizon_key = jax.random.split(block_key)
         chunk, features = plan_fn(states, plan_key)
-        steps, record = horizon_fn(decisions, features, horizon_key)
-        steps = jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon)
+        steps, record = decide_horizons(decisions, features, horizon_key)
         return chunk.astype(chunk_shape.dtype), steps, record
 
     compact = plan_batch_size is not None and plan_batch_size < batch
@@ -233,12 +236,13 @@ def chunked_rollout(
                                               buffers, (chunk, features))
 
             chunk, features = jax.lax.fori_loop(0, -(-count // k_batch), one_pass, buffers)
-            steps, record = horizon_fn(decisions, features, horizon_key)
-            steps = jnp.clip(jnp.asarray(steps, jnp.int32), 1, horizon)
+            steps, record = decide_horizons(decisions, features, horizon_key)
             return chunk, steps, record
 
-    def skip(states, decisions, block_key):
-        del states, decisions, block_key
+    planner = plan_compacted if compact else plan
+
+    def skip(states, decisions, need, block_key):
+        del states, decisions, need, block_key
         return (jnp.zeros(chunk_shape.shape, chunk_shape.dtype), jnp.ones((batch,), jnp.int32),
                 zeros(record_shapes, (batch,)))
 
@@ -249,11 +253,7 @@ def chunked_rollout(
         stalled = carry.stalled | (live & out_of_prefix & (carry.decisions >= num_decisions))
         need = live & out_of_prefix & (carry.decisions < num_decisions)
         any_need = jnp.any(need)
-        if compact:
-            chunk, steps, record = jax.lax.cond(
-                any_need, plan_compacted, lambda s, d, n, k: skip(s, d, k), carry.state, carry.decisions, need, block_key)
-        else:
-            chunk, steps, record = jax.lax.cond(any_need, plan, skip, carry.state, carry.decisions, block_key)
+        chunk, steps, record = jax.lax.cond(any_need, planner, skip, carry.state, carry.decisions, need, block_key)
         slot = jnp.where(need, carry.decisions, num_decisions)  # out of range: dropped
         steps_chosen = carry.steps_chosen.at[rows, slot].set(steps, mode="drop")
         records = jax.tree_util.tree_map(lambda buf, new: buf.at[rows, slot].set(new, mode="drop"),

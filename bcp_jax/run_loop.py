@@ -30,7 +30,6 @@ from bcp_jax.config import BCPConfig
 from bcp_jax.trainer import data_mesh, make_train_step, place_state
 
 MAX_NONFINITE_STEPS = 3
-TIMING_KEYS = ("seconds",)
 
 
 class NonFiniteError(RuntimeError):
@@ -202,9 +201,8 @@ def train(
             # the next step (the slowest seen, compile excluded when possible) plus a checkpoint
             expected = max(step_seconds[1:] or step_seconds) * 1.2 + save_seconds + 2.0
             if time.time() - start_time + expected > time_limit:
-                if step > last_good or not any(m.latest_step() == step for m in managers):
-                    if int(np.max(np.asarray(state.nonfinite_streak))) == 0:
-                        save(state, step)
+                if step > last_good and int(np.max(np.asarray(state.nonfinite_streak))) == 0:
+                    save(state, step)  # what was trained since the last checkpoint
                 log(f"stopping at step {step} of {total} before the time limit ({time_limit:.0f} s): "
                     f"resume with the same command (or --resume-from the archive)")
                 finished = False

@@ -124,7 +124,9 @@ def test_compare_writes_rows_table_and_videos(tmp_path):
     assert list(rows) == ["fixed-50", "random"]
     for r in rows.values():
         assert 0.0 <= r["ci_lo"] <= r["success_rate"] <= r["ci_hi"] <= 1.0
-        assert 1.0 <= r["calls"] and 0.0 < r["executed_steps"] <= 40.0
+        # place_pad's expert needs ~190 steps: every episode runs to the 40-step limit, in at most
+        # ceil(40 / 15) = 3 chunks
+        assert 1.0 <= r["calls"] <= 3.0 and r["executed_steps"] == 40.0
         assert r["runtime_paper_s"] > r["runtime_s"] > 0.0
     # 40 steps < one chunk of 50: fixed-50 calls the base once
     assert rows["fixed-50"]["calls"] == 1.0 and rows["fixed-50"]["mean_horizon"] == 50.0

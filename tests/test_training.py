@@ -295,6 +295,20 @@ def test_sigkill_then_resume_from_the_archive(tmp_path, uninterrupted):
     assert rows == uninterrupted[1]
 
 
+def test_time_limit_checkpoints_stops_and_resumes(tmp_path):
+    cfg = synthetic_config("grpo.instances_per_step=2", "optim.train_steps=4", "checkpoint_every=10",
+                           f"out_dir={json.dumps(str(tmp_path / 'run'))}")
+    notes = []
+    # no step fits in the limit once one has been timed: it stops after the first, with a checkpoint
+    stopped = train(cfg, se.JumpingGoalEnv(), se.Policy(), log=notes.append, time_limit=1e-3)
+    assert not stopped.finished and stopped.step == 1
+    assert any("before the time limit" in note for note in notes), notes
+    assert (tmp_path / "run" / "checkpoints" / "1").is_dir()
+    resumed = train(cfg, se.JumpingGoalEnv(), se.Policy(), log=notes.append)
+    assert resumed.finished and resumed.step == 4
+    assert any("from step 1" in note for note in notes), notes
+
+
 def test_a_damaged_latest_checkpoint_falls_back_to_the_previous(tmp_path):
     cfg = synthetic_config("grpo.instances_per_step=2", "optim.train_steps=5", "checkpoint_every=1",
                            f"out_dir={json.dumps(str(tmp_path / 'run'))}")
