@@ -58,45 +58,52 @@ def _plot_loss(history: list[dict], path: str, title: str) -> None:
 
 
 def _ensure_demos(cfg, log):
-    """Load demos for cfg.demos.tasks, collecting whatever is missing first."""
+    """Load demos for cfg.demos.tasks in every setting of cfg.demos.settings (one ``DemoSet``
+    mixing them), collecting whatever is missing first."""
+    import dataclasses
+
     import envs_mjx
     from bcp_jax.base import demos as demos_lib
 
     tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
-    man = demos_lib.read_manifest(cfg.demos.dir)
-    if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
-        raise ValueError(f"demos in {cfg.demos.dir} have expert_reads="
-                         f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
-                         f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
-    have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon else set()
-    missing = [t for t in tasks if t not in have]
-    if missing:
-        import dataclasses
-
-        log(f"collecting demos for {missing} into {cfg.demos.dir}")
-        sub = dataclasses.replace(cfg.demos, tasks=tuple(missing))
-        demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)  # merges into the manifest
-    return demos_lib.load_demos(cfg.demos.dir, tasks, horizon=cfg.model.horizon)
+    for setting in cfg.demos.settings:
+        directory = cfg.demos.setting_dir(setting)
+        man = demos_lib.read_manifest(directory)
+        if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
+            raise ValueError(f"demos in {directory} have expert_reads="
+                             f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
+                             f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
+        have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon and man.get("setting") == setting else set()
+        missing = [t for t in tasks if t not in have]
+        if missing:
+            log(f"collecting {setting} demos for {missing} into {directory}")
+            sub = dataclasses.replace(cfg.demos, tasks=tuple(missing), settings=(setting,), setting_weights=())
+            demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)  # merges into the manifest
+    return demos_lib.load_demo_mix(cfg.demos, tasks, horizon=cfg.model.horizon)
 
 
 def cmd_demos(args) -> int:
     from bcp_jax.base.config import load_base_config
 
     cfg = load_base_config(args.config, args.overrides)
-    avoid_cpu_lapack_deadlock(cfg.demos.setting == "randomized")  # before the first computation
+    avoid_cpu_lapack_deadlock("randomized" in cfg.demos.settings)  # before the first computation
     if args.relabel_from:
         from bcp_jax.base.demos import relabel_demos
 
         if cfg.demos.expert_reads != "noisy":
             raise ValueError(f"--relabel-from makes expert-chunker labels: set demos.expert_reads=noisy "
                              f"(got {cfg.demos.expert_reads!r})")
-        relabel_demos(args.relabel_from, cfg.demos.dir, cfg.model.horizon, cfg.demos.tasks or None, progress=print)
+        for setting in cfg.demos.settings:  # <relabel_from>/<setting> -> <demos.dir>/<setting>
+            relabel_demos(os.path.join(args.relabel_from, setting), cfg.demos.setting_dir(setting),
+                          cfg.model.horizon, cfg.demos.tasks or None, progress=print)
     demos = _ensure_demos(cfg, print)
-    print(f"{demos.actions.shape[0]} pairs from tasks {demos.manifest['loaded_tasks']} in {cfg.demos.dir}")
+    counts = dict(zip(cfg.demos.settings, (c for _, c in demos.setting_ranges())))
+    print(f"{demos.actions.shape[0]} pairs {counts} from tasks {demos.manifest['loaded_tasks']} in {cfg.demos.dir}")
     return 0
 
 
-def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.toml", export: bool = True) -> dict | None:
+def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.toml", export: bool = True,
+                          time_limit: float | None = None) -> dict | None:
     """`train.py base`: demos (collected if missing) -> BC training (resumes) -> loss curve -> export."""
     from tqdm import tqdm
 
@@ -104,11 +111,12 @@ def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.
     from bcp_jax.base.trainer import export_trained, train_base
 
     cfg = load_base_config(config, overrides)  # validated before anything compiles
-    avoid_cpu_lapack_deadlock(cfg.demos.setting == "randomized")
+    avoid_cpu_lapack_deadlock("randomized" in cfg.demos.settings)
     t0 = time.time()
     demos = _ensure_demos(cfg, tqdm.write)
-    tqdm.write(f"demos: {demos.actions.shape[0]} pairs, tasks {demos.manifest['loaded_tasks']} "
-               f"({time.time() - t0:.0f}s)")
+    counts = dict(zip(cfg.demos.settings, (c for _, c in demos.setting_ranges())))
+    tqdm.write(f"demos: {demos.actions.shape[0]} pairs {counts}, tasks {demos.manifest['loaded_tasks']}, "
+               f"batch shares {dict(zip(cfg.demos.settings, cfg.demos.weights()))} ({time.time() - t0:.0f}s)")
     bar = tqdm(total=cfg.optim.steps, desc=f"BC {cfg.model.kind}", unit="step", dynamic_ncols=True)
 
     def progress(step, metrics):
@@ -116,8 +124,13 @@ def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.
         bar.set_postfix(loss=f"{metrics['loss']:.4f}", gnorm=f"{metrics['grad_norm']:.2f}")
         bar.refresh()
 
-    result = train_base(cfg, demos, progress)
+    deadline = None if time_limit is None else START_TIME + time_limit
+    result = train_base(cfg, demos, progress, deadline=deadline)
     bar.close()
+    if result.history and result.history[-1]["step"] < cfg.optim.steps:
+        print(f"stopped at the time limit after step {result.history[-1]['step']} of {cfg.optim.steps} "
+              f"(checkpoint in {cfg.resolved_out_dir()}/checkpoints); rerun the same command to resume")
+        return None
     out_dir = cfg.resolved_out_dir()
     png = os.path.join(out_dir, "loss.png")
     _plot_loss(result.history, png, f"{cfg.model.kind} base policy: BC loss")
@@ -138,7 +151,7 @@ def cmd_base(args) -> int:
 
         print(describe_config(BaseTrainConfig))
         return 0
-    train_and_export_base(args.overrides, args.config, export=not args.no_export)
+    train_and_export_base(args.overrides, args.config, export=not args.no_export, time_limit=args.time_limit)
     return 0
 
 
@@ -252,6 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("base", help="train (and export) a base policy by behaviour cloning")
     p.add_argument("--config", default="configs/base.toml", help="TOML file of BaseTrainConfig")
     p.add_argument("--no-export", action="store_true", help="skip the jax.export artifact")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="stop after the first jitted chunk past this many seconds since start (checkpoint saved, "
+                        "no export); rerun the same command to resume")
     p.add_argument("--show-config", action="store_true", help="print every config key with type, default and doc")
     p.add_argument("overrides", nargs="*", help="section.key=value overrides")
     p.set_defaults(func=cmd_base)

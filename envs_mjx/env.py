@@ -64,10 +64,12 @@ class EnvConfig:
     mass_scale: tuple = (1.0, 1.0)
     friction_scale: tuple = (1.0, 1.0)
     distractors: bool = False
-    # mid-episode disturbance: object kicked with a horizontal speed in the range at a step in
-    # [disturb_start, disturb_end); probability disturb_prob per episode
+    # mid-episode disturbance: with probability disturb_prob per episode the main object is knocked
+    # at a step in [disturb_start, disturb_end): moved by a distance in disturb_shift (m) in a random
+    # horizontal direction and left at rest. (A velocity kick, used before, tipped the 8 cm peg
+    # over and sent the ball rolling 7-49 cm, so those tasks became impossible, not harder.)
     disturb_prob: float = 0.0
-    disturb_speed: tuple = (0.3, 0.7)
+    disturb_shift: tuple = (0.005, 0.025)
     disturb_start: int = 10
     disturb_end: int = 40
 

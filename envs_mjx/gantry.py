@@ -49,7 +49,7 @@ OBJECT_TYPES = {
     "distractor": 12,
 }
 
-ACTION_LOW = np.array([-0.45, -0.45, 0.026, -3.2, 0.0], np.float32)
+ACTION_LOW = np.array([-0.45, -0.45, 0.016, -3.2, 0.0], np.float32)  # pads reach 1 cm below the table: they never collide with it
 ACTION_HIGH = np.array([0.45, 0.45, 0.45, 3.2, 1.0], np.float32)
 
 
@@ -269,8 +269,8 @@ class GantryEnv(Env):
             disturb_on, jax.random.randint(kd2, (), cfg.disturb_start, max(cfg.disturb_end, cfg.disturb_start + 1)), -1
         )
         ang = jax.random.uniform(kd3, (), maxval=2 * jnp.pi)
-        speed = jax.random.uniform(kd4, (), minval=cfg.disturb_speed[0], maxval=cfg.disturb_speed[1])
-        disturb_vel = speed * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+        dist = jax.random.uniform(kd4, (), minval=cfg.disturb_shift[0], maxval=cfg.disturb_shift[1])
+        disturb_shift = dist * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
 
         ctrl = jnp.zeros(self.mj_model.nu).at[0:3].set(home)
         last_action = jnp.concatenate([home, jnp.zeros(2)])
@@ -281,7 +281,7 @@ class GantryEnv(Env):
             "last_action": last_action,
             "action_bias": cfg.action_bias * jax.random.normal(k_bias, (3,)),
             "disturb_step": disturb_step.astype(jnp.int32),
-            "disturb_vel": disturb_vel,
+            "disturb_shift": disturb_shift,
         }
         if self.randomizes_physics:
             info.update(body_mass=body_mass, body_inertia=body_inertia, geom_friction=geom_friction)
@@ -316,9 +316,12 @@ class GantryEnv(Env):
         ctrl = jnp.concatenate([xyz, a[3:4], jnp.stack([f, f])])
         data = state.data.replace(ctrl=ctrl)
         if self.main_object and cfg.disturb_prob > 0:
-            da = self._free_dadr[self.main_object]
-            kick = jnp.where(info["step"] == info["disturb_step"], 1.0, 0.0) * info["disturb_vel"]
-            data = data.replace(qvel=data.qvel.at[da : da + 2].add(kick))
+            # the knock: the object jumps by disturb_shift and is left at rest (before this step's physics)
+            qa, da = self._free_qadr[self.main_object], self._free_dadr[self.main_object]
+            now = info["step"] == info["disturb_step"]
+            qpos = data.qpos.at[qa : qa + 2].add(jnp.where(now, 1.0, 0.0) * info["disturb_shift"])
+            qvel = jnp.where(now, data.qvel.at[da : da + 6].set(0.0), data.qvel)
+            data = data.replace(qpos=qpos, qvel=qvel)
         model = self._model(info)
         data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(model, d), data)
         step = info["step"] + 1

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.expert import kf, nearest_equivalent, obj_xy, obj_yaw, rot2, square_yaw, wrap_angle
-from envs_mjx.gantry import GantryEnv, ObjectSpec
+from envs_mjx.gantry import GantryEnv, ObjectSpec, quat_yaw
 
 ABOVE_Z = 0.10  # pre-grasp / pre-place height of the tcp
 CARRY_Z = 0.12
@@ -214,7 +214,9 @@ class HangRing(PickPlaceEnv):
     kf_times = (0, 40, 65, 77, 105, 155, 185, 197, 220)
     default_episode_length = 270
     main_object = "ring"
-    grasp_z = 0.026
+    # 6 mm below the other tasks' grasp height: with the randomized setting's z calibration bias
+    # (up to about +8 mm) the 5 cm finger pads still cover most of the 12 mm ring side
+    grasp_z = 0.020
     carry_z = 0.16
     place_z = 0.05
     retreat_z = 0.14
@@ -237,9 +239,16 @@ class HangRing(PickPlaceEnv):
     def _instance(self, ox, oy, oyaw, gx, gy, gyaw):
         return {"free": {"ring": (ox, oy, jnp.asarray(0.006), oyaw)}, "static": {"post": (gx, gy, gyaw)}}
 
+    # the post goes through the ring's 5.6 cm opening: in the ring's frame the post axis lies within
+    # inner half-side 2.8 cm - post half-width 0.8 cm (+ 2 mm of contact softness) on both axes
+    post_in_opening = 0.028 - 0.008 + 0.002
+
     def _success(self, data, info):
         r, p = self._pos(data, "ring"), self._pos(data, "post")
-        hung = (jnp.linalg.norm(r[0:2] - p[0:2]) < 0.02) & (r[2] < 0.03)
+        ring_yaw = quat_yaw(data.xquat[self._body_id["ring"]])
+        post_in_ring = rot2(-ring_yaw, p[0:2] - r[0:2])
+        around = jnp.all(jnp.abs(post_in_ring) < self.post_in_opening)
+        hung = around & (r[2] < 0.03)
         return hung & self._fingers_open(data) & (self.tcp(data)[2] > 0.08)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from bcp_jax.base import demos as demos_lib
-from bcp_jax.base.config import BaseTrainConfig, DemoConfig, ModelConfig, OptimConfig
+from bcp_jax.base.config import BaseTrainConfig, DemoConfig, ModelConfig, OptimConfig, load_base_config
 from bcp_jax.base.export import load_policy
 from bcp_jax.base.protocol import PolicySpec, check_spec_matches, validate_policy
 from bcp_jax.base.trainer import export_trained, train_base
@@ -263,11 +263,66 @@ def test_collect_real_demos(tmp_path):
     task = envs_mjx.list_tasks()[0]
     cfg = DemoConfig(tasks=(task,), episodes_per_task=2, batch_envs=2, record_every=25, replan_every=10,
                      only_success=False, dir=str(tmp_path))
-    man = demos_lib.collect_demos(cfg, horizon=H)
-    d = demos_lib.load_demos(str(tmp_path), [task], horizon=H)
+    man = demos_lib.collect_demos(cfg, horizon=H)["clean"]
+    d = demos_lib.load_demos(cfg.setting_dir("clean"), [task], horizon=H, setting="clean")
     n = man["tasks"][task]["num_pairs"]
     assert n == d.actions.shape[0] and n >= 2 and d.actions.shape[1:] == (H, D_A)
     assert np.all(np.isfinite(d.actions)) and np.all(d.obs["task_id"] == envs_mjx.list_tasks().index(task))
+    with pytest.raises(ValueError, match="setting 'clean', expected 'randomized'"):
+        demos_lib.load_demos(cfg.setting_dir("clean"), [task], setting="randomized")
+
+
+def _synthetic_setting_dir(root, setting, m, seed):
+    d = os.path.join(root, setting)
+    os.makedirs(d)
+    rng = np.random.default_rng(seed)
+    man = {"format": demos_lib.FORMAT, "horizon": H, "action_dim": D_A, "setting": setting, "tasks": {},
+           "config": {}, "versions": demos_lib.versions()}
+    for i, t in enumerate(TASKS):
+        data = synthetic_task(rng, i, m)
+        man["tasks"][t] = demos_lib.save_task_demos(d, t, data)
+        man["obs_shapes"] = {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()}
+    demos_lib.atomic_write_json(os.path.join(d, demos_lib.MANIFEST), man)
+
+
+def test_setting_mix_batches_and_manifest(tmp_path):
+    """Two settings of very different sizes: every BC batch holds the configured share of each,
+    and the export records the mix (manifest) and the settings (spec)."""
+    from bcp_jax.base import bc
+    from bcp_jax.base.trainer import batch_strata
+
+    root = str(tmp_path / "demos")
+    _synthetic_setting_dir(root, "clean", 192, 0)
+    _synthetic_setting_dir(root, "randomized", 40, 1)
+    cfg = dataclasses.replace(tiny_cfg("act", str(tmp_path / "run"), steps=40),
+                              demos=DemoConfig(tasks=TASKS, settings=("clean", "randomized"),
+                                               setting_weights=(0.75, 0.25), dir=root)).validate()
+    mix = demos_lib.load_demo_mix(cfg.demos, TASKS, horizon=H)
+    assert mix.actions.shape[0] == 2 * 192 + 2 * 40 and mix.setting_ranges() == ((0, 384), (384, 80))
+    strata = batch_strata(cfg, mix)
+    assert strata == ((0, 384, 24), (384, 80, 8))  # batch 32 at 0.75 / 0.25
+    idx = np.asarray(jax.jit(lambda k: bc.sample_batch_indices(k, 464, 32, strata))(jax.random.key(0)))
+    assert idx.shape == (32,) and np.all(idx[:24] < 384) and np.all((idx[24:] >= 384) & (idx[24:] < 464))
+    result = train_base(cfg, mix)
+    assert np.isfinite(result.history[-1]["loss"]) and result.spec.settings == ("clean", "randomized")
+    man = export_trained(cfg, result, mix, str(tmp_path / "export"))
+    assert man["spec"]["settings"] == ["clean", "randomized"]
+    assert man["train"]["demo_mix"]["pairs_per_batch"] == {"clean": 24, "randomized": 8}
+    assert sorted(man["train"]["demos"]) == ["clean", "randomized"]
+    assert man["train"]["demos"]["randomized"]["task_a"]["num_pairs"] == 40
+
+
+def test_setting_config_errors():
+    from bcp_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match="demos.settings"):
+        BaseTrainConfig(demos=DemoConfig(settings=("clean", "moon"))).validate()
+    with pytest.raises(ConfigError, match="demos.setting_weights.*sum to 1"):
+        BaseTrainConfig(demos=DemoConfig(settings=("clean", "randomized"), setting_weights=(0.5, 0.6))).validate()
+    with pytest.raises(ConfigError, match="one weight per entry"):
+        BaseTrainConfig(demos=DemoConfig(settings=("clean", "randomized"), setting_weights=(1.0,))).validate()
+    with pytest.raises(ConfigError, match="unknown config key demos.setting;"):
+        load_base_config(None, ["demos.setting=clean"])
 
 
 def test_manifest_merge_keeps_other_tasks(tmp_path):
@@ -296,3 +351,15 @@ def test_shipped_bases_load_and_run(name):
     assert out["actions"].shape == (2, H, envs_mjx.ACTION_DIM)
     assert out["tokens"].shape == (2, policy.spec.num_tokens, policy.spec.token_dim)
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in out.values())
+
+
+def test_time_limit_stops_with_a_checkpoint_and_resumes(trained, demos, tmp_path):
+    import time
+
+    cfg, result = trained["act"]
+    cfg = dataclasses.replace(cfg, out_dir=str(tmp_path))
+    stopped = train_base(cfg, demos, deadline=time.time() - 1.0)  # past already: one chunk, then stop
+    assert [h["step"] for h in stopped.history] == [cfg.log_every]
+    assert os.path.isdir(os.path.join(str(tmp_path), "checkpoints", str(cfg.log_every)))
+    resumed = train_base(cfg, demos)
+    assert resumed.history == result.history  # same numbers as the uninterrupted run

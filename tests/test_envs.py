@@ -250,6 +250,9 @@ def _constructed(env, free, info_extra=None, tcp=(0.0, 0.0, 0.2), fingers=0.0, m
         ("peg_insert", {"peg": (0.1, 0.0, 0.04)}, {"peg": (0.1, 0.0, 0.07)}, {"socket": (0.1, 0.0, 0.0)}),
         ("put_in_basket", {"ball": (0.1, 0.0, 0.02)}, {"ball": (0.14, 0.0, 0.02)}, {"basket": (0.1, 0.0, 0.0)}),
         ("hang_ring", {"ring": (0.1, 0.0, 0.0065)}, {"ring": (0.1, 0.0, 0.1)}, {"post": (0.1, 0.0, 0.0)}),
+        # the post touching the opening's inner edge (ring centre 2.0 cm off along a side) is hung; a
+        # post outside the opening (2.5 cm off) is not
+        ("hang_ring", {"ring": (0.12, 0.0, 0.0065)}, {"ring": (0.125, 0.0, 0.0065)}, {"post": (0.1, 0.0, 0.0)}),
     ],
 )
 def test_success_predicates_on_constructed_states(task, free_ok, free_bad, mocap, clean_envs):
@@ -281,6 +284,29 @@ def test_randomized_differs_from_clean():
     assert float(sr.info["body_mass"][rand._body_id["cube"]]) != pytest.approx(m0)
     assert rand.config.obs_pos_slope > clean.config.obs_pos_slope
     assert rand.config.disturb_prob > 0 and clean.config.disturb_prob == 0
+
+
+def test_knock_moves_the_object_and_leaves_it_standing():
+    """The randomized disturbance moves the main object by disturb_shift and leaves it at rest:
+    a knocked peg stays upright (a velocity kick used to tip it over)."""
+    env = envs_mjx.make("peg_insert", "randomized", disturb_prob=1.0, disturb_start=2, disturb_end=3)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(3))
+    home = jnp.concatenate([jnp.asarray(env.home, jnp.float32), jnp.zeros(2)])
+    peg = lambda st: np.asarray(env._pos(st.data, "peg"))
+    for _ in range(2):
+        state = step(state, home)
+    before = peg(state)
+    state = step(state, home)  # the knock happens at step 2
+    shift = np.asarray(state.info["disturb_shift"])
+    lo, hi = env.config.disturb_shift
+    assert int(state.info["disturb_step"]) == 2 and lo - 1e-6 <= np.linalg.norm(shift) <= hi + 1e-6
+    np.testing.assert_allclose(peg(state)[:2] - before[:2], shift, atol=2e-3)
+    for _ in range(25):
+        state = step(state, home)
+    quat = np.asarray(state.data.xquat[env._body_id["peg"]])
+    assert 1 - 2 * (quat[1] ** 2 + quat[2] ** 2) > 0.99  # still upright
+    np.testing.assert_allclose(peg(state)[:2] - before[:2], shift, atol=3e-3)  # and it stayed there
 
 
 # ---------------------------------------------------------------- experts and chunking

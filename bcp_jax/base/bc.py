@@ -63,7 +63,7 @@ class BaseModel(NamedTuple):
 
 
 def make_base_model(cfg: ModelConfig, obs_shapes: Mapping[str, tuple[tuple[int, ...], str]],
-                    tasks: tuple[str, ...] = (), action_dim: int = 5) -> BaseModel:
+                    tasks: tuple[str, ...] = (), action_dim: int = 5, settings: tuple[str, ...] = ()) -> BaseModel:
     """Build the flow or ACT base model for observations of ``obs_shapes`` (unbatched)."""
     num_objects = obs_shapes["objects"][0][0]
     kw = dict(horizon=cfg.horizon, action_dim=action_dim, width=cfg.width, heads=cfg.heads,
@@ -71,7 +71,7 @@ def make_base_model(cfg: ModelConfig, obs_shapes: Mapping[str, tuple[tuple[int, 
               num_object_types=cfg.num_object_types, num_tasks=cfg.num_tasks)
     spec = PolicySpec(horizon=cfg.horizon, action_dim=action_dim, velocity_dim=action_dim,
                       num_tokens=num_objects + 2, token_dim=cfg.width, obs_shapes=dict(obs_shapes),
-                      tasks=tuple(tasks), kind=cfg.kind)
+                      tasks=tuple(tasks), kind=cfg.kind, settings=tuple(settings))
     dummy = {k: jnp.zeros((1,) + tuple(s), jnp.dtype(d)) for k, (s, d) in obs_shapes.items()}
     if cfg.kind == "flow":
         net = FlowPolicyNet(**kw)
@@ -122,18 +122,37 @@ def init_train_state(model: BaseModel, optimizer: optax.GradientTransformation, 
     return TrainState(params, optimizer.init(params), jnp.zeros((), jnp.int32), k_loop)
 
 
-def make_train_chunk(model: BaseModel, optimizer: optax.GradientTransformation, batch_size: int, steps: int):
+def sample_batch_indices(key: jax.Array, num: int, batch_size: int,
+                         strata: tuple[tuple[int, int, int], ...] | None = None) -> jax.Array:
+    """``(batch_size,)`` int32 indices into ``num`` pairs, drawn with replacement.
+
+    Without ``strata`` uniformly over all pairs; with ``strata = ((start, count, per_batch), ...)``
+    the first ``per_batch`` indices uniformly from ``[start, start + count)`` of the first stratum,
+    and so on (the ``per_batch`` sum to ``batch_size``).
+    """
+    if strata is None:
+        return jax.random.randint(key, (batch_size,), 0, num)
+    keys = jax.random.split(key, len(strata))
+    return jnp.concatenate([start + jax.random.randint(k, (n,), 0, count) for k, (start, count, n) in zip(keys, strata)])
+
+
+def make_train_chunk(model: BaseModel, optimizer: optax.GradientTransformation, batch_size: int, steps: int,
+                     strata: tuple[tuple[int, int, int], ...] | None = None):
     """Jitted ``train_chunk(state, data, stats) -> (state, metrics)``: ``steps`` optimiser steps.
 
     ``data = {"obs": {...(M, ...)}, "actions": (M, H, d_a)}`` device arrays (the whole demo set);
-    minibatches of ``batch_size`` are drawn uniformly with replacement on device. ``metrics`` are
-    means over the chunk: ``loss``, ``grad_norm`` and the loss's own terms.
+    minibatches of ``batch_size`` are drawn with replacement on device: uniformly over all pairs, or
+    with ``strata = ((start, count, per_batch), ...)`` (static; one per demo setting, the
+    ``per_batch`` summing to ``batch_size``) ``per_batch`` pairs uniformly from
+    ``data[start:start + count]`` of each stratum, so every batch mixes the settings in a fixed
+    proportion. ``metrics`` are means over the chunk: ``loss``, ``grad_norm`` and the loss's own terms.
     """
+    if strata is not None and sum(n for _, _, n in strata) != batch_size:
+        raise ValueError(f"strata {strata} draw {sum(n for _, _, n in strata)} pairs per batch, not batch_size={batch_size}")
 
     def train_step(state: TrainState, _, data, stats):
         key, k_idx, k_loss = jax.random.split(state.key, 3)
-        num = data["actions"].shape[0]
-        idx = jax.random.randint(k_idx, (batch_size,), 0, num)
+        idx = sample_batch_indices(k_idx, data["actions"].shape[0], batch_size, strata)
         batch = jax.tree.map(lambda x: x[idx], data)
         (loss, aux), grads = jax.value_and_grad(model.loss_fn, has_aux=True)(state.net_params, stats, batch, k_loss)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.net_params)

@@ -58,11 +58,27 @@ class DemoConfig:
     """What the recorded expert chunk is planned from: "true" (the true state) or "noisy" (the recorded
     noisy observation, i.e. imitate the expert chunker). The recorded observation is always the
     noisy one; the executed plan always comes from the true state."""
-    setting: str = "clean"
+    settings: tuple[str, ...] = ("clean",)
+    """Settings the demos come from (envs_mjx.SETTINGS): ["clean"], or ["clean", "randomized"] for
+    a base that works in both. Each setting's demos live in ``<dir>/<setting>/``."""
+    setting_weights: tuple[float, ...] = ()
+    """Share of every BC batch drawn from each setting, in the order of ``settings`` (they must sum
+    to 1); empty = equal shares. The batch composition is fixed: round(batch_size * weight) pairs per
+    setting, so a setting with fewer pairs is not drowned out by one with more."""
     only_success: bool = True
     """Keep only pairs from episodes the expert finished successfully."""
     seed: int = 0
     dir: str = "runs/demos_noisy"
+    """Demo root: setting ``s`` is collected into and loaded from ``<dir>/<s>/``."""
+
+    def setting_dir(self, setting: str) -> str:
+        """Where the demos of ``setting`` live."""
+        import os
+        return os.path.join(self.dir, setting)
+
+    def weights(self) -> tuple[float, ...]:
+        """The batch share of each setting (``setting_weights`` or equal shares)."""
+        return tuple(self.setting_weights) or tuple(1.0 / len(self.settings) for _ in self.settings)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,8 +137,19 @@ class BaseTrainConfig:
             bad("demos.replan_every", d.replan_every, f"<= model.horizon = {m.horizon}")
         if d.expert_reads not in ("true", "noisy"):
             bad("demos.expert_reads", d.expert_reads, "one of ('true', 'noisy')")
-        if d.setting not in ("clean", "randomized"):
-            bad("demos.setting", d.setting, "one of ('clean', 'randomized')")
+        allowed_settings = ("clean", "randomized")
+        if not d.settings or any(x not in allowed_settings for x in d.settings) or len(set(d.settings)) < len(d.settings):
+            bad("demos.settings", list(d.settings), f"a non-empty list of distinct names from {list(allowed_settings)}")
+        if d.setting_weights:
+            w = d.setting_weights
+            if len(w) != len(d.settings):
+                bad("demos.setting_weights", list(w), f"one weight per entry of demos.settings = {list(d.settings)} (or [])")
+            if any(not x > 0 for x in w) or abs(sum(w) - 1.0) > 1e-6:
+                bad("demos.setting_weights", list(w), "positive weights that sum to 1")
+        for s_name, n in zip(d.settings, setting_batch_counts(o.batch_size, d.weights())):
+            if n < 1:
+                bad("optim.batch_size", o.batch_size, f"large enough for at least one pair of setting {s_name!r} per batch "
+                    f"(weights {list(d.weights())})")
         if o.lr_schedule not in LR_SCHEDULES:
             bad("optim.lr_schedule", o.lr_schedule, f"one of {LR_SCHEDULES}")
         if not o.lr > 0:
@@ -141,6 +168,14 @@ class BaseTrainConfig:
     def resolved_export_dir(self) -> str:
         import os
         return self.export_dir.replace("{kind}", self.model.kind) or os.path.join(self.resolved_out_dir(), "export")
+
+
+def setting_batch_counts(batch_size: int, weights: Sequence[float]) -> tuple[int, ...]:
+    """Pairs per setting in a BC batch: ``round(batch_size * w)``, the rounding remainder given to
+    the largest share, so the counts sum to ``batch_size``."""
+    counts = [int(round(batch_size * w)) for w in weights]
+    counts[max(range(len(counts)), key=lambda i: weights[i])] += batch_size - sum(counts)
+    return tuple(counts)
 
 
 def load_base_config(path: str | None = None, overrides: Sequence[str] = ()) -> BaseTrainConfig:

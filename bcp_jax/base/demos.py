@@ -1,6 +1,6 @@
 """Scripted-expert demonstrations: batched, jitted collection and the on-disk format.
 
-Collection (per task, ``setting="clean"``): ``batch_envs`` episodes are rolled out in one jitted,
+Collection (per task and setting): ``batch_envs`` episodes are rolled out in one jitted,
 vmapped ``lax.scan`` over the episode. At every control step the expert plans a chunk of ``H``
 (``Env.expert_chunk_from_state``); every ``record_every``
 steps the pair (noisy observation, expert chunk of ``H`` from that step) is recorded. The recorded
@@ -11,7 +11,13 @@ every ``replan_every`` steps (random phase per episode), so the visited states l
 a chunked policy and the episodes succeed. Steps after the episode ended are not recorded. With ``only_success`` only
 episodes the expert finished are kept.
 
-On-disk format (directory ``dir``; no pickle anywhere, read with ``np.load(allow_pickle=False)``):
+Several settings: ``DemoConfig.settings`` names them; setting ``s`` is collected into and loaded
+from ``<dir>/<s>/`` (``DemoConfig.setting_dir``), one self-contained directory each.
+``load_demo_mix`` loads every setting into one ``DemoSet`` whose ``setting`` array says which
+setting each pair came from; BC batches then hold a fixed number of pairs of each setting
+(``bcp_jax.base.config.setting_batch_counts``).
+
+On-disk format (one setting's directory; no pickle anywhere, read with ``np.load(allow_pickle=False)``):
 
   ``<task>.npz`` arrays, ``M`` = recorded pairs of the task:
     ``obs.proprio``     (M, P)      float32
@@ -50,13 +56,29 @@ MANIFEST = "manifest.json"
 
 
 class DemoSet(NamedTuple):
-    """Demos in memory: ``obs`` dict of (M, ...) arrays, ``actions (M, H, d_a)``, the manifest."""
+    """Demos in memory: ``obs`` dict of (M, ...) arrays, ``actions (M, H, d_a)``, the manifest.
+
+    ``setting (M,) int32``: index into ``manifest["settings"]`` of the setting each pair came from;
+    the pairs of one setting are contiguous, in that order.
+    """
 
     obs: dict[str, np.ndarray]
     actions: np.ndarray
     episode: np.ndarray
     step: np.ndarray
     manifest: dict
+    setting: np.ndarray | None = None
+
+    def setting_ranges(self) -> tuple[tuple[int, int], ...]:
+        """``(start, count)`` of each setting's pairs, in the order of ``manifest["settings"]``."""
+        if self.setting is None:
+            return ((0, int(self.actions.shape[0])),)
+        n = len(self.manifest["settings"])
+        counts = np.bincount(self.setting, minlength=n)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        if not np.array_equal(self.setting, np.repeat(np.arange(n), counts)):
+            raise ValueError("DemoSet.setting must list each setting's pairs contiguously, in manifest order")
+        return tuple((int(a), int(c)) for a, c in zip(starts, counts))
 
 
 def versions() -> dict[str, str]:
@@ -143,14 +165,19 @@ def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, repla
     return collect
 
 
-def collect_task(task: str, cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None) -> dict:
-    """Collect ``cfg.episodes_per_task`` expert episodes of ``task``; returns numpy arrays (M, ...)."""
+def collect_task(task: str, cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None,
+                 setting: str | None = None) -> dict:
+    """Collect ``cfg.episodes_per_task`` expert episodes of ``task`` in ``setting`` (default: the
+    first of ``cfg.settings``); returns numpy arrays (M, ...)."""
     import envs_mjx
 
-    env = envs_mjx.make(task, cfg.setting)
+    setting = setting or cfg.settings[0]
+    env = envs_mjx.make(task, setting)
     collect = make_collect_fn(env, horizon, cfg.batch_envs, cfg.record_every, cfg.replan_every,
                               label_noisy=cfg.expert_reads == "noisy")
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), envs_mjx.list_tasks().index(task))
+    if setting != "clean":  # other instances per setting; clean keeps the keys it always had
+        key = jax.random.fold_in(key, 1 + sorted(envs_mjx.SETTINGS).index(setting))
     n_batches = -(-cfg.episodes_per_task // cfg.batch_envs)
     parts, successes = [], []
     for b in range(n_batches):
@@ -171,7 +198,7 @@ def collect_task(task: str, cfg: DemoConfig, horizon: int, progress: Callable[[s
             "step": pick(out["step"]).astype(np.int32),
         })
         if progress:
-            progress(f"{task}: batch {b + 1}/{n_batches}, expert success {succ.mean():.2f}, "
+            progress(f"{task} ({setting}): batch {b + 1}/{n_batches}, expert success {succ.mean():.2f}, "
                      f"{valid.sum()} pairs, {time.time() - t0:.1f}s")
     succ_all = np.concatenate(successes)
     data = {
@@ -203,24 +230,27 @@ def save_task_demos(directory: str, task: str, data: dict) -> dict:
 
 
 def collect_demos(cfg: DemoConfig, horizon: int, progress: Callable[[str], None] | None = None) -> dict:
-    """Collect and save demos of every task in ``cfg.tasks`` (all tasks if empty); return the manifest.
+    """Collect and save demos of every task in ``cfg.tasks`` (all tasks if empty) in every setting
+    of ``cfg.settings``; return ``{setting: manifest}``.
 
-    Each finished task is merged into ``<cfg.dir>/manifest.json`` at once (resumable), under an
-    exclusive lock, so several processes may collect different tasks into one directory.
+    Each finished task is merged into ``<cfg.setting_dir(s)>/manifest.json`` at once (resumable),
+    under an exclusive lock, so several processes may collect different tasks into one directory.
     """
     import envs_mjx
 
     tasks = tuple(cfg.tasks) or tuple(envs_mjx.list_tasks())
-    manifest = None
-    for task in tasks:
-        data = collect_task(task, cfg, horizon, progress)
-        entry = {**save_task_demos(cfg.dir, task, data), "config": dataclasses.asdict(cfg)}
-        base = {"format": FORMAT, "horizon": horizon, "action_dim": int(data["actions"].shape[-1]),
-                "setting": cfg.setting,
-                "obs_shapes": {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()},
-                "config": dataclasses.asdict(cfg), "versions": versions()}
-        manifest = merge_manifest_entry(cfg.dir, base, task, entry)
-    return manifest
+    manifests = {}
+    for setting in cfg.settings:
+        directory = cfg.setting_dir(setting)
+        for task in tasks:
+            data = collect_task(task, cfg, horizon, progress, setting=setting)
+            entry = {**save_task_demos(directory, task, data), "config": dataclasses.asdict(cfg)}
+            base = {"format": FORMAT, "horizon": horizon, "action_dim": int(data["actions"].shape[-1]),
+                    "setting": setting,
+                    "obs_shapes": {k: {"shape": list(v.shape[1:]), "dtype": v.dtype.name} for k, v in data["obs"].items()},
+                    "config": dataclasses.asdict(cfg), "versions": versions()}
+            manifests[setting] = merge_manifest_entry(directory, base, task, entry)
+    return manifests
 
 
 def merge_manifest_entry(directory: str, base: dict, task: str, entry: dict) -> dict:
@@ -235,7 +265,8 @@ def merge_manifest_entry(directory: str, base: dict, task: str, entry: dict) -> 
     with open(os.path.join(directory, ".manifest.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         man = read_manifest(directory)
-        if man is None or man.get("format") != FORMAT or man.get("horizon") != base["horizon"]:
+        if (man is None or man.get("format") != FORMAT or man.get("horizon") != base["horizon"]
+                or man.get("setting") != base["setting"]):
             man = {**base, "tasks": {}}
         man = {**man, "action_dim": base["action_dim"], "obs_shapes": base["obs_shapes"],
                "tasks": {**man["tasks"], task: entry}}
@@ -252,17 +283,19 @@ def read_manifest(directory: str) -> dict | None:
 
 
 def load_demos(directory: str, tasks: Sequence[str] | None = None, horizon: int | None = None,
-               obs_shapes: Mapping[str, tuple] | None = None) -> DemoSet:
+               obs_shapes: Mapping[str, tuple] | None = None, setting: str | None = None) -> DemoSet:
     """Load demos of ``tasks`` (all in the manifest if None) and check them against expectations.
 
-    Raises ``ValueError`` naming both values if the format, horizon or observation shapes differ,
-    a task is missing or a file's checksum does not match its manifest.
+    Raises ``ValueError`` naming both values if the format, horizon, setting or observation shapes
+    differ, a task is missing or a file's checksum does not match its manifest.
     """
     man = read_manifest(directory)
     if man is None:
         raise FileNotFoundError(f"no demo manifest {os.path.join(directory, MANIFEST)}")
     if man.get("format") != FORMAT:
         raise ValueError(f"demo format in {directory} is {man.get('format')!r}, expected {FORMAT!r}")
+    if setting is not None and man.get("setting") != setting:
+        raise ValueError(f"demos in {directory} are of setting {man.get('setting')!r}, expected {setting!r}")
     if horizon is not None and man["horizon"] != horizon:
         raise ValueError(f"demos in {directory} have horizon {man['horizon']}, expected {horizon}")
     if obs_shapes is not None:
@@ -291,6 +324,24 @@ def load_demos(directory: str, tasks: Sequence[str] | None = None, horizon: int 
     man = {**man, "loaded_tasks": tasks}
     return DemoSet({k: np.concatenate(v) for k, v in obs.items()}, np.concatenate(acts),
                    np.concatenate(eps), np.concatenate(steps), man)
+
+
+def load_demo_mix(cfg: DemoConfig, tasks: Sequence[str], horizon: int | None = None,
+                  obs_shapes: Mapping[str, tuple] | None = None) -> DemoSet:
+    """The demos of every setting of ``cfg.settings`` (each from ``cfg.setting_dir``) as one set.
+
+    ``manifest``: ``settings``, ``setting_weights`` (batch shares), ``by_setting`` (each
+    directory's manifest), ``loaded_tasks``, ``horizon``; ``setting`` marks each pair's setting.
+    """
+    parts = [load_demos(cfg.setting_dir(s), tasks, horizon=horizon, obs_shapes=obs_shapes, setting=s)
+             for s in cfg.settings]
+    manifest = {"format": FORMAT, "horizon": parts[0].manifest["horizon"], "settings": list(cfg.settings),
+                "setting_weights": list(cfg.weights()), "loaded_tasks": list(tasks),
+                "by_setting": {s: p.manifest for s, p in zip(cfg.settings, parts)}}
+    setting = np.concatenate([np.full(len(p.actions), i, np.int32) for i, p in enumerate(parts)])
+    return DemoSet({k: np.concatenate([p.obs[k] for p in parts]) for k in OBS_KEYS},
+                   np.concatenate([p.actions for p in parts]), np.concatenate([p.episode for p in parts]),
+                   np.concatenate([p.step for p in parts]), manifest, setting)
 
 
 def make_relabel_fn(env, horizon: int):

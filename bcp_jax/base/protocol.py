@@ -52,6 +52,8 @@ class PolicySpec:
       obs_shapes: observation key -> (shape, dtype name), unbatched.
       tasks: task names the policy was trained on (``task_id`` = index in ``envs_mjx.list_tasks()``).
       kind: "flow", "act" or a user's name.
+      settings: the env settings its training demos came from (e.g. ``("clean", "randomized")``;
+        empty = not recorded). Informational: loading never requires it.
     """
 
     horizon: int
@@ -62,6 +64,7 @@ class PolicySpec:
     obs_shapes: Mapping[str, tuple[tuple[int, ...], str]]
     tasks: tuple[str, ...] = ()
     kind: str = "custom"
+    settings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return {
@@ -73,6 +76,7 @@ class PolicySpec:
             "token_dim": int(self.token_dim),
             "obs_shapes": {k: {"shape": list(s), "dtype": d} for k, (s, d) in sorted(self.obs_shapes.items())},
             "tasks": list(self.tasks),
+            "settings": list(self.settings),
         }
 
     @classmethod
@@ -88,6 +92,7 @@ class PolicySpec:
                 obs_shapes={k: (tuple(int(x) for x in v["shape"]), str(v["dtype"]))
                             for k, v in d["obs_shapes"].items()},
                 tasks=tuple(d.get("tasks", ())),
+                settings=tuple(d.get("settings", ())),
             )
         except KeyError as e:
             raise ValueError(f"policy spec is missing the field {e.args[0]!r}; got fields {sorted(d)}") from None
@@ -137,6 +142,8 @@ def check_spec_matches(found: PolicySpec, expected: Mapping[str, Any] | PolicySp
     got = found.to_dict()
     problems = []
     for field, want in exp.items():
+        if field == "settings" and not want:
+            continue  # informational: an expectation without settings accepts any
         if field not in got:
             problems.append(f"unknown field {field!r}")
             continue

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from typing import Callable, NamedTuple
 
 import jax
@@ -18,7 +19,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from bcp_jax.base import bc
-from bcp_jax.base.config import BaseTrainConfig
+from bcp_jax.base.config import BaseTrainConfig, setting_batch_counts
 from bcp_jax.base.demos import DemoSet, atomic_write_json
 from bcp_jax.base.export import export_policy
 from bcp_jax.base.protocol import PolicySpec
@@ -62,24 +63,50 @@ def check_demo_ids(cfg: BaseTrainConfig, demos: DemoSet) -> None:
 _COMPILED: dict = {}
 
 
-def _model_and_step(cfg: BaseTrainConfig, obs_shapes, tasks, action_dim):
+def batch_strata(cfg: BaseTrainConfig, demos: DemoSet) -> tuple[tuple[int, int, int], ...] | None:
+    """``(start, count, per_batch)`` per demo setting for ``bc.make_train_chunk`` (None: one setting).
+
+    The shares are ``cfg.demos.weights()`` when ``demos`` is a mix of those settings.
+    """
+    if demos.setting is None:
+        return None
+    settings = tuple(demos.manifest["settings"])
+    if settings != tuple(cfg.demos.settings):
+        raise ValueError(f"demos hold settings {list(settings)}, config demos.settings = {list(cfg.demos.settings)}")
+    ranges = demos.setting_ranges()
+    for s, (_, count) in zip(settings, ranges):
+        if count == 0:
+            raise ValueError(f"demos of setting {s!r} are empty (the expert succeeded in no episode?)")
+    counts = setting_batch_counts(cfg.optim.batch_size, cfg.demos.weights())
+    return tuple((start, count, n) for (start, count), n in zip(ranges, counts))
+
+
+def _model_and_step(cfg: BaseTrainConfig, obs_shapes, tasks, action_dim, strata=None, settings=()):
     """Model, optimiser and jitted train chunk, shared by runs with the same shapes and configs."""
-    cache_key = (cfg.model, cfg.optim, cfg.log_every, tuple(sorted(obs_shapes.items())), tasks, action_dim)
+    cache_key = (cfg.model, cfg.optim, cfg.log_every, tuple(sorted(obs_shapes.items())), tasks, action_dim,
+                 strata, settings)
     if cache_key not in _COMPILED:
-        model = bc.make_base_model(cfg.model, obs_shapes, tasks, action_dim=action_dim)
+        model = bc.make_base_model(cfg.model, obs_shapes, tasks, action_dim=action_dim, settings=settings)
         optimizer = bc.make_optimizer(cfg.optim)
         _COMPILED[cache_key] = (model, optimizer,
-                                bc.make_train_chunk(model, optimizer, cfg.optim.batch_size, cfg.log_every))
+                                bc.make_train_chunk(model, optimizer, cfg.optim.batch_size, cfg.log_every, strata))
     return _COMPILED[cache_key]
 
 
 def train_base(cfg: BaseTrainConfig, demos: DemoSet,
-               progress_fn: Callable[[int, dict], None] | None = None) -> TrainResult:
-    """Train ``cfg.model.kind`` on ``demos``; checkpoint every ``cfg.checkpoint_every`` steps."""
+               progress_fn: Callable[[int, dict], None] | None = None, deadline: float | None = None) -> TrainResult:
+    """Train ``cfg.model.kind`` on ``demos``; checkpoint every ``cfg.checkpoint_every`` steps.
+
+    ``deadline`` (a ``time.time()`` value): stop after the first chunk that ends past it, with a
+    checkpoint, so a rerun resumes; the result then has fewer than ``cfg.optim.steps`` steps.
+    """
     check_demo_ids(cfg, demos)
     obs_shapes = {k: (tuple(v.shape[1:]), v.dtype.name) for k, v in demos.obs.items()}
     tasks = tuple(demos.manifest["loaded_tasks"])
-    model, optimizer, train_chunk = _model_and_step(cfg, obs_shapes, tasks, int(demos.actions.shape[-1]))
+    strata = batch_strata(cfg, demos)
+    settings = tuple(demos.manifest.get("settings", [demos.manifest.get("setting", "clean")]))
+    model, optimizer, train_chunk = _model_and_step(cfg, obs_shapes, tasks, int(demos.actions.shape[-1]),
+                                                    strata, settings)
     stats = bc.dataset_stats(demos.obs, demos.actions)
     data = demo_arrays(demos)
 
@@ -108,10 +135,13 @@ def train_base(cfg: BaseTrainConfig, demos: DemoSet,
         history.append(entry)
         if progress_fn:
             progress_fn(step, entry)
-        if step % cfg.checkpoint_every < chunk or step >= cfg.optim.steps:
+        out_of_time = deadline is not None and time.time() > deadline
+        if step % cfg.checkpoint_every < chunk or step >= cfg.optim.steps or out_of_time:
             mngr.save(step, args=ocp.args.StandardSave(_to_ckpt(state, stats)))
             mngr.wait_until_finished()
             atomic_write_json(history_path, history)
+        if out_of_time:
+            break
     mngr.close()
     return TrainResult(model, bc.policy_params(state, stats), history, model.spec)
 
@@ -121,11 +151,23 @@ def export_trained(cfg: BaseTrainConfig, result: TrainResult, demos: DemoSet, di
     from bcp_jax.config import to_dict
 
     directory = directory or cfg.resolved_export_dir()
+    def summary(manifest):
+        return {t: {k: e[k] for k in ("num_pairs", "num_episodes", "expert_success_rate", "sha256")}
+                for t, e in manifest["tasks"].items() if t in demos.manifest["loaded_tasks"]}
+
+    if "by_setting" in demos.manifest:  # a mix of settings (load_demo_mix)
+        strata = batch_strata(cfg, demos)
+        demo_summary = {s: summary(m) for s, m in demos.manifest["by_setting"].items()}
+        mix = {"settings": demos.manifest["settings"], "setting_weights": demos.manifest["setting_weights"],
+               "pairs_per_batch": {s: n for s, (_, _, n) in zip(demos.manifest["settings"], strata)},
+               "pairs": {s: c for s, (_, c, _) in zip(demos.manifest["settings"], strata)}}
+    else:
+        demo_summary = {demos.manifest.get("setting", "clean"): summary(demos.manifest)}
+        mix = {"settings": [demos.manifest.get("setting", "clean")], "setting_weights": [1.0]}
     extra = {
         "stats": {k: np.asarray(v).tolist() for k, v in result.params["stats"].items()},
         "train": {"config": to_dict(cfg), "final_loss": result.history[-1]["loss"] if result.history else None,
                   "steps": result.history[-1]["step"] if result.history else 0,
-                  "demos": {t: {k: e[k] for k in ("num_pairs", "num_episodes", "expert_success_rate", "sha256")}
-                            for t, e in demos.manifest["tasks"].items() if t in demos.manifest["loaded_tasks"]}},
+                  "demo_mix": mix, "demos": demo_summary},
     }
     return export_policy(result.model.policy_fn, result.params, result.spec, directory, extra=extra)

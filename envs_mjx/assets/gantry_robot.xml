@@ -24,7 +24,7 @@
         <joint name="y" type="slide" axis="0 1 0" range="-0.45 0.45"/>
         <body name="gantry_z" gravcomp="1">
           <inertial pos="0 0 0" mass="0.3" diaginertia="0.005 0.005 0.005"/>
-          <joint name="z" type="slide" axis="0 0 1" range="0.026 0.45"/>
+          <joint name="z" type="slide" axis="0 0 1" range="0.016 0.45"/>
           <body name="hand" gravcomp="1">
             <inertial pos="0 0 0.05" mass="0.2" diaginertia="0.001 0.001 0.001"/>
             <joint name="yaw" type="hinge" axis="0 0 1" range="-3.2 3.2"/>
@@ -52,7 +52,7 @@
   <actuator>
     <position name="x" joint="x" kp="3000" kv="110" ctrlrange="-0.45 0.45" forcerange="-150 150"/>
     <position name="y" joint="y" kp="3000" kv="110" ctrlrange="-0.45 0.45" forcerange="-150 150"/>
-    <position name="z" joint="z" kp="3000" kv="110" ctrlrange="0.026 0.45" forcerange="-150 150"/>
+    <position name="z" joint="z" kp="3000" kv="110" ctrlrange="0.016 0.45" forcerange="-150 150"/>
     <position name="yaw" joint="yaw" kp="10" kv="0.6" ctrlrange="-3.2 3.2" forcerange="-5 5"/>
     <position name="finger_left" joint="finger_left" kp="1000" kv="12" ctrlrange="0 0.04" forcerange="-30 30"/>
     <position name="finger_right" joint="finger_right" kp="1000" kv="12" ctrlrange="0 0.04" forcerange="-30 30"/>

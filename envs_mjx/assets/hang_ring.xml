@@ -1,4 +1,4 @@
-<!-- Task hang_ring: pick a square ring (four capsules) by one side and hang it over a vertical post (ring centre within 2 cm). -->
+<!-- Task hang_ring: pick a square ring (four capsules) by one side and hang it over a vertical post (the post through its opening). -->
 <mujoco model="hang_ring">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" iterations="5" ls_iterations="8" integrator="implicitfast">
