@@ -51,20 +51,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policies", nargs="+", default=["flow", "act"], help="shipped names or export dirs")
     ap.add_argument("--tasks", nargs="+", default=None, help="default: every task")
-    ap.add_argument("--settings", nargs="+", default=["clean", "randomized"])
+    ap.add_argument("--settings", nargs="*", default=["clean", "randomized"], help="settings of the quality rows")
     ap.add_argument("--episodes", type=int, default=100, help="episodes per policy x task x setting")
     ap.add_argument("--horizon", type=int, default=50, help="fixed execution horizon E")
     ap.add_argument("--batch", type=int, default=50, help="episodes per compiled batch")
     ap.add_argument("--phase-policy", default="flow", help="policy of the phase sweep ('' = no sweep)")
-    ap.add_argument("--phase-setting", default="clean")
+    ap.add_argument("--phase-settings", "--phase-setting", nargs="*", dest="phase_settings",
+                    default=["clean", "randomized"], help="settings of the phase sweep")
     ap.add_argument("--phases", type=int, nargs="+", default=[5, 10, 15, 20, 25, 30, 35, 40, 45, 50])
     ap.add_argument("--phase-episodes", type=int, default=100, help="instances per phase (paired across phases)")
     ap.add_argument("--seed", type=int, default=1234, help="instance seed (demos use other keys)")
     ap.add_argument("--out", default="runs/base_quality")
     ap.add_argument("--compile-cache", default="runs/jax_cache", help="persistent XLA cache ('' = off)")
     ap.add_argument("--jobs", type=int, default=1,
-                    help="run tasks in this many parallel processes (one per task; compiles are CPU-bound, so "
-                         "on a many-core GPU host 6 jobs take about the time of one task)")
+                    help="run in this many parallel processes (one per task and setting; compiles are CPU-bound "
+                         "and 200-episode batches leave a GPU mostly idle, so on a many-core GPU host 12 jobs take "
+                         "about the time of one)")
     ap.add_argument("--task-timeout", type=float, default=0,
                     help="run each task in its own process and kill it after this many seconds (0 = off); "
                          "a killed task is reported as failed, the others are still merged")
@@ -72,7 +74,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
 
-    avoid_cpu_lapack_deadlock("randomized" in args.settings or args.phase_setting == "randomized")
+    avoid_cpu_lapack_deadlock("randomized" in args.settings or "randomized" in args.phase_settings)
     if args.from_json:
         with open(args.from_json) as f:
             results = json.load(f)
@@ -103,26 +105,31 @@ def main(argv=None) -> int:
             f.write("\n".join(lines) + "\n")
 
     for task in tasks:
-        for setting in args.settings:
+        for setting in dict.fromkeys([*args.settings, *args.phase_settings]):
             env = envs_mjx.make(task, setting)
             for name, policy in policies.items():
+                sweep = name == args.phase_policy and setting in args.phase_settings and args.phases
+                if setting not in args.settings and not sweep:
+                    continue
                 t0 = time.time()
                 fn = make_policy_rollout(env, policy, args.horizon, phases=[args.horizon, *(args.phases or [])])
-                keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
-                succ, calls, steps = run_batched(fn, keys, np.full(args.episodes, args.horizon, np.int32), batch_size=args.batch)
-                lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
-                row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),
-                       "ci95": [lo, hi], "episodes": int(len(succ)), "calls": float(calls.mean()),
-                       "steps": float(steps.mean()), "seconds": time.time() - t0}
-                results["quality"].append(row)
-                lines.append(f"| {name} | {task} | {setting} | {row['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
-                             f"{row['calls']:.1f} | {row['steps']:.0f} |")
-                print(lines[-1], f"({row['seconds']:.0f}s)", flush=True)
-                save()
-                if name == args.phase_policy and setting == args.phase_setting and args.phases:
+                keys = None if setting not in args.settings else instance_keys(
+                    args.seed + 7919 * (setting == "randomized"), args.episodes)
+                if keys is not None:
+                    succ, calls, steps = run_batched(fn, keys, np.full(args.episodes, args.horizon, np.int32), batch_size=args.batch)
+                    lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
+                    row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),
+                           "ci95": [lo, hi], "episodes": int(len(succ)), "calls": float(calls.mean()),
+                           "steps": float(steps.mean()), "seconds": time.time() - t0}
+                    results["quality"].append(row)
+                    lines.append(f"| {name} | {task} | {setting} | {row['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+                                 f"{row['calls']:.1f} | {row['steps']:.0f} |")
+                    print(lines[-1], f"({row['seconds']:.0f}s)", flush=True)
+                    save()
+                if sweep:
                     t0 = time.time()
                     n = args.phase_episodes
-                    keys = instance_keys(args.seed + 1, n)
+                    keys = instance_keys(args.seed + 1 + 7919 * (setting == "randomized"), n)
                     ph = np.asarray(args.phases)
                     s, _, _ = run_batched(fn, np.tile(keys, (len(ph), 1)), np.repeat(np.asarray(ph, np.int32), n), batch_size=args.batch)
                     s = s.reshape(len(ph), n)
@@ -159,17 +166,21 @@ def plot_phase_sweep(results: dict, path: str) -> None:
 
     from bcp_jax.stats import wilson
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for r in results["phase_sweep"]:
-        ph, sr, n = np.asarray(r["phases"]), np.asarray(r["sr"]), r["episodes"]
-        lo, hi = zip(*(wilson(float(p * n), n) for p in sr))
-        (line,) = ax.plot(ph, sr, marker="o", label=f"{r['task']} (gap {r['gap']:.2f})")
-        ax.fill_between(ph, lo, hi, color=line.get_color(), alpha=0.12)
+    settings = list(dict.fromkeys(r["setting"] for r in results["phase_sweep"]))
+    fig, axes = plt.subplots(1, len(settings), figsize=(7 * len(settings), 4), squeeze=False)
     a = results["args"]
-    ax.set(xlabel="first chunk length phi (later chunks E = %d)" % a["horizon"], ylabel="success rate",
-           title=f"phase sweep of the {a['phase_policy']} base ({a['phase_setting']}, {a['phase_episodes']} paired instances)",
-           ylim=(0, 1))
-    ax.legend(fontsize=8)
+    for ax, setting in zip(axes[0], settings):
+        for r in results["phase_sweep"]:
+            if r["setting"] != setting:
+                continue
+            ph, sr, n = np.asarray(r["phases"]), np.asarray(r["sr"]), r["episodes"]
+            lo, hi = zip(*(wilson(float(p * n), n) for p in sr))
+            (line,) = ax.plot(ph, sr, marker="o", label=f"{r['task']} (gap {r['gap']:.2f})")
+            ax.fill_between(ph, lo, hi, color=line.get_color(), alpha=0.12)
+        ax.set(xlabel="first chunk length phi (later chunks E = %d)" % a["horizon"], ylabel="success rate",
+               title=f"phase sweep of the {a['phase_policy']} base ({setting}, {a['phase_episodes']} paired instances)",
+               ylim=(0, 1))
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -184,12 +195,13 @@ def render_tables(results: dict) -> list[str]:
         lo, hi = row["ci95"]
         lines.append(f"| {row['policy']} | {row['task']} | {row['setting']} | {row['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
                      f"{row['calls']:.1f} | {row['steps']:.0f} |")
-    if results["phase_sweep"]:
-        lines += ["", f"Phase sweep ({args['phase_policy']}, {args['phase_setting']}, E={args['horizon']}, "
+    for setting in dict.fromkeys(r["setting"] for r in results["phase_sweep"]):
+        rows = [r for r in results["phase_sweep"] if r["setting"] == setting]
+        lines += ["", f"Phase sweep ({args['phase_policy']}, {setting}, E={args['horizon']}, "
                   f"{args['phase_episodes']} paired instances per phase):", "",
                   "| task | Original | Upper | Lower | Gap | held-out gap [95% CI] | best / worst phase |",
                   "| --- | --- | --- | --- | --- | --- | --- |"]
-        for r in results["phase_sweep"]:
+        for r in rows:
             gs = r["gap_stats"]
             ho = gs.get("held_out_gap")
             ho_ci = gs.get("held_out_lo"), gs.get("held_out_hi")
@@ -197,8 +209,10 @@ def render_tables(results: dict) -> list[str]:
             orig = "-" if r["original"] is None else f"{r['original']:.2f}"
             lines.append(f"| {r['task']} | {orig} | {r['upper']:.2f} | {r['lower']:.2f} | {r['gap']:.2f} | "
                          f"{ho_txt} | {r['best_phase']} / {r['worst_phase']} |")
-        gaps = [r["gap"] for r in results["phase_sweep"]]
-        lines.append(f"\nmean gap over tasks: {np.mean(gaps):.3f}")
+        gaps = [r["gap"] for r in rows]
+        positive = [r["task"] for r in rows if (r["gap_stats"].get("held_out_lo") or 0) > 0]
+        lines.append(f"\nmean gap over tasks: {np.mean(gaps):.3f}; held-out gap's 95 % interval above zero on "
+                     f"{len(positive)} of {len(rows)} tasks ({', '.join(positive) or 'none'})")
     return lines
 
 
@@ -226,38 +240,45 @@ def run_parallel(args, argv: list[str]) -> int:
                 skip = False
             else:
                 continue
-        if a.split("=")[0] in ("--jobs", "--tasks", "--out", "--task-timeout"):
+        if a.split("=")[0] in ("--jobs", "--tasks", "--out", "--task-timeout", "--settings", "--phase-settings",
+                               "--phase-setting"):
             skip = "=" not in a
             continue
         passthrough.append(a)
     os.makedirs(args.out, exist_ok=True)
     running, failed = [], []
-    for task in tasks:
+    settings = list(dict.fromkeys([*args.settings, *args.phase_settings]))
+    parts = [(task, setting) for task in tasks for setting in settings]
+    for task, setting in parts:
         while sum(proc.poll() is None for _, proc, _ in running) >= args.jobs:
             _reap_overdue(running, args.task_timeout)
             time.sleep(1)
+        part = f"{task}_{setting}"
         cmd = [sys.executable, os.path.abspath(__file__), *passthrough, "--jobs", "1", "--tasks", task,
-               "--out", os.path.join(args.out, task)]
-        log = open(os.path.join(args.out, f"{task}.log"), "w")
-        running.append((task, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), time.time()))
-        print(f"started {task} (log {log.name})", flush=True)
+               "--settings", *([setting] if setting in args.settings else []),
+               "--phase-settings", *([setting] if setting in args.phase_settings else []),
+               "--out", os.path.join(args.out, part)]
+        log = open(os.path.join(args.out, f"{part}.log"), "w")
+        running.append((part, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), time.time()))
+        print(f"started {part} (log {log.name})", flush=True)
         _reap_overdue(running, args.task_timeout)
     while any(proc.poll() is None for _, proc, _ in running):
         _reap_overdue(running, args.task_timeout)
         time.sleep(1)
-    for task, proc, _ in running:
+    for part, proc, _ in running:
         if proc.returncode != 0:
-            failed.append(task)
+            failed.append(part)
     merged = None
-    for task in tasks:
-        path = os.path.join(args.out, task, "base_quality.json")
+    for task, setting in parts:
+        path = os.path.join(args.out, f"{task}_{setting}", "base_quality.json")
         if not os.path.isfile(path):
-            failed.append(task)
+            failed.append(f"{task}_{setting}")
             continue
         with open(path) as f:
             r = json.load(f)
         if merged is None:
-            merged = {**r, "args": {**r["args"], "tasks": tasks, "jobs": args.jobs, "out": args.out},
+            merged = {**r, "args": {**r["args"], "tasks": tasks, "settings": args.settings,
+                                    "phase_settings": args.phase_settings, "jobs": args.jobs, "out": args.out},
                       "quality": [], "phase_sweep": []}
         merged["quality"] += r["quality"]
         merged["phase_sweep"] += r["phase_sweep"]
