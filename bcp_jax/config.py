@@ -48,16 +48,16 @@ class HeadConfig:
     """"normal" init."""
 
     def validate(self, prefix: str = "head") -> None:
-        _check_choice(f"{prefix}.kind", self.kind, HEAD_KINDS)
-        _check_range(f"{prefix}.num_layers", self.num_layers, low=1)
-        _check_range(f"{prefix}.num_heads", self.num_heads, low=1)
-        _check_range(f"{prefix}.width", self.width, low=1)
+        check_choice(f"{prefix}.kind", self.kind, HEAD_KINDS)
+        check_range(f"{prefix}.num_layers", self.num_layers, low=1)
+        check_range(f"{prefix}.num_heads", self.num_heads, low=1)
+        check_range(f"{prefix}.width", self.width, low=1)
         if self.width % self.num_heads:
             raise ConfigError(
                 f"{prefix}.width={self.width} must be divisible by {prefix}.num_heads={self.num_heads}"
             )
-        _check_range(f"{prefix}.mlp_ratio", self.mlp_ratio, low=1)
-        _check_range(f"{prefix}.init_std", self.init_std, low=0.0, low_open=True)
+        check_range(f"{prefix}.mlp_ratio", self.mlp_ratio, low=1)
+        check_range(f"{prefix}.init_std", self.init_std, low=0.0, low_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,12 +70,12 @@ class HorizonConfig:
     reference_horizon: int = 0
 
     def validate(self, prefix: str = "horizons") -> None:
-        _check_range(f"{prefix}.prediction_horizon", self.prediction_horizon, low=1)
+        check_range(f"{prefix}.prediction_horizon", self.prediction_horizon, low=1)
         try:
             validate_horizons(self.candidates, self.prediction_horizon)
         except ValueError as error:
             raise ConfigError(f"{prefix}.candidates={list(self.candidates)}: {error}") from None
-        _check_range(f"{prefix}.reference_horizon", self.reference_horizon, low=0, high=self.prediction_horizon)
+        check_range(f"{prefix}.reference_horizon", self.reference_horizon, low=0, high=self.prediction_horizon)
 
     @property
     def reference_steps(self) -> int:
@@ -91,9 +91,9 @@ class RewardConfig:
     delta_minus: float = 0.3
 
     def validate(self, prefix: str = "reward") -> None:
-        _check_choice(f"{prefix}.kind", self.kind, ("rer", "success"))
-        _check_range(f"{prefix}.delta_plus", self.delta_plus, low=0.0)
-        _check_range(f"{prefix}.delta_minus", self.delta_minus, low=0.0)
+        check_choice(f"{prefix}.kind", self.kind, ("rer", "success"))
+        check_range(f"{prefix}.delta_plus", self.delta_plus, low=0.0)
+        check_range(f"{prefix}.delta_minus", self.delta_minus, low=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,20 +120,20 @@ class GRPOConfig:
     """Paper: 4; each step collects rollout_epochs x instances_per_step x G episodes."""
 
     def validate(self, prefix: str = "grpo") -> None:
-        _check_range(f"{prefix}.group_size", self.group_size, low=2)
-        _check_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
-        _check_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
-        _check_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
-        _check_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
+        check_range(f"{prefix}.group_size", self.group_size, low=2)
+        check_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
+        check_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
+        check_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
+        check_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
         if self.clip_high < self.clip_low:
             raise ConfigError(
                 f"{prefix}.clip_high={self.clip_high} must be >= {prefix}.clip_low={self.clip_low}"
             )
-        _check_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
-        _check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
-        _check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
-        _check_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
-        _check_range(f"{prefix}.plan_batch", self.plan_batch, low=-1)
+        check_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
+        check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
+        check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
+        check_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
+        check_range(f"{prefix}.plan_batch", self.plan_batch, low=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,11 +148,11 @@ class OptimConfig:
     train_steps: int = 300
 
     def validate(self, prefix: str = "optim") -> None:
-        _check_range(f"{prefix}.learning_rate", self.learning_rate, low=0.0, low_open=True)
-        _check_choice(f"{prefix}.schedule", self.schedule, ("constant", "cosine"))
-        _check_range(f"{prefix}.weight_decay", self.weight_decay, low=0.0)
-        _check_range(f"{prefix}.grad_clip", self.grad_clip, low=0.0, low_open=True)
-        _check_range(f"{prefix}.train_steps", self.train_steps, low=1)
+        check_range(f"{prefix}.learning_rate", self.learning_rate, low=0.0, low_open=True)
+        check_choice(f"{prefix}.schedule", self.schedule, ("constant", "cosine"))
+        check_range(f"{prefix}.weight_decay", self.weight_decay, low=0.0)
+        check_range(f"{prefix}.grad_clip", self.grad_clip, low=0.0, low_open=True)
+        check_range(f"{prefix}.train_steps", self.train_steps, low=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,11 +180,11 @@ class BCPConfig:
     """Split the env batch over all visible devices (seeds = 1)."""
 
     def validate(self, prefix: str = "") -> None:
-        _check_range(f"{prefix}seed", self.seed, low=0)
-        _check_range(f"{prefix}seeds", self.seeds, low=1)
-        _check_range(f"{prefix}episode_length", self.episode_length, low=0)
-        _check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
-        _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
+        check_range(f"{prefix}seed", self.seed, low=0)
+        check_range(f"{prefix}seeds", self.seeds, low=1)
+        check_range(f"{prefix}episode_length", self.episode_length, low=0)
+        check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
+        check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         for field in ("head", "horizons", "reward", "grpo", "optim"):
             getattr(self, field).validate(f"{prefix}{field}")
 
@@ -192,12 +192,15 @@ class BCPConfig:
 # ----------------------------------------------------------------------------- validation helpers
 
 
-def _check_choice(key: str, value: Any, allowed: Sequence[Any]) -> None:
+def check_choice(key: str, value: Any, allowed: Sequence[Any]) -> None:
+    """Raise ConfigError naming ``key``, ``value`` and the allowed values unless ``value`` is one."""
     if value not in allowed:
         raise ConfigError(f"{key}={value!r} is not allowed; allowed: {', '.join(map(repr, allowed))}")
 
 
-def _check_range(key, value, low=None, high=None, low_open=False) -> None:
+def check_range(key, value, low=None, high=None, low_open=False) -> None:
+    """Raise ConfigError naming ``key`` and the bound unless ``low <= value <= high`` (``low <`` with
+    ``low_open``); a bound of None is not checked."""
     if low is not None and (value <= low if low_open else value < low):
         raise ConfigError(f"{key}={value!r} must be {'>' if low_open else '>='} {low}")
     if high is not None and value > high:

@@ -17,7 +17,7 @@ import tomllib
 import typing
 from collections.abc import Sequence
 
-from bcp_jax.config import ConfigError, _check_choice, _check_range
+from bcp_jax.config import ConfigError, check_choice, check_range
 from bcp_jax.horizons import validate_horizons
 
 PREDICTION_HORIZON = 50  # H of the shipped base policies (checked against the base's spec on load)
@@ -53,11 +53,11 @@ class BaselineConfig:
     """aac: movement floor, in stds of the base's demo actions per dimension."""
 
     def validate(self, prefix: str = "baselines") -> None:
-        _check_range(f"{prefix}.trigger_threshold", self.trigger_threshold, low=0.0)
-        _check_range(f"{prefix}.uncertainty_samples", self.uncertainty_samples, low=2)
-        _check_range(f"{prefix}.uncertainty_threshold", self.uncertainty_threshold, low=0.0)
-        _check_range(f"{prefix}.aac_samples", self.aac_samples, low=2)
-        _check_range(f"{prefix}.aac_alpha", self.aac_alpha, low=0.0)
+        check_range(f"{prefix}.trigger_threshold", self.trigger_threshold, low=0.0)
+        check_range(f"{prefix}.uncertainty_samples", self.uncertainty_samples, low=2)
+        check_range(f"{prefix}.uncertainty_threshold", self.uncertainty_threshold, low=0.0)
+        check_range(f"{prefix}.aac_samples", self.aac_samples, low=2)
+        check_range(f"{prefix}.aac_alpha", self.aac_alpha, low=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +70,8 @@ class SweepConfig:
     """Sweep every k-th phase phi = k, 2k, ... (E itself is always included)."""
 
     def validate(self, prefix: str = "sweep") -> None:
-        _check_range(f"{prefix}.horizon", self.horizon, low=1, high=PREDICTION_HORIZON)
-        _check_range(f"{prefix}.phase_step", self.phase_step, low=1, high=self.horizon)
+        check_range(f"{prefix}.horizon", self.horizon, low=1, high=PREDICTION_HORIZON)
+        check_range(f"{prefix}.phase_step", self.phase_step, low=1, high=self.horizon)
 
     def phases(self) -> list[int]:
         """phase_step, 2 phase_step, ..., and always E."""
@@ -95,9 +95,9 @@ class RenderConfig:
     """GIF frame height (px)."""
 
     def validate(self, prefix: str = "render") -> None:
-        _check_range(f"{prefix}.episodes", self.episodes, low=0)
+        check_range(f"{prefix}.episodes", self.episodes, low=0)
         for name in ("width", "height", "gif_width", "gif_height"):
-            _check_range(f"{prefix}.{name}", getattr(self, name), low=16, high=2048)
+            check_range(f"{prefix}.{name}", getattr(self, name), low=16, high=2048)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +143,7 @@ class EvalConfig:
                 if task not in TASKS:
                     raise ConfigError(f"{prefix}tasks[{i}]={task!r} is not allowed; allowed: {', '.join(TASKS)} "
                                       f"(or \"all\" alone)")
-        _check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
+        check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         if not self.strategies:
             raise ConfigError(f"{prefix}strategies is empty; allowed: {', '.join(STRATEGY_KINDS)}")
         for i, name in enumerate(self.strategies):
@@ -156,13 +156,13 @@ class EvalConfig:
             validate_horizons(self.candidates, PREDICTION_HORIZON)
         except ValueError as error:
             raise ConfigError(f"{prefix}candidates={list(self.candidates)}: {error}") from None
-        _check_range(f"{prefix}episodes", self.episodes, low=1)
-        _check_range(f"{prefix}batch_size", self.batch_size, low=1)
-        _check_range(f"{prefix}seed", self.seed, low=0)
+        check_range(f"{prefix}episodes", self.episodes, low=1)
+        check_range(f"{prefix}batch_size", self.batch_size, low=1)
+        check_range(f"{prefix}seed", self.seed, low=0)
         if self.episode_length:
-            _check_range(f"{prefix}episode_length", self.episode_length, low=1, high=600)
+            check_range(f"{prefix}episode_length", self.episode_length, low=1, high=600)
         else:
-            _check_range(f"{prefix}episode_length", self.episode_length, low=0)
+            check_range(f"{prefix}episode_length", self.episode_length, low=0)
         for name in ("baselines", "sweep", "render"):
             getattr(self, name).validate(f"{prefix}{name}")
         if self.render.episodes > self.episodes:
