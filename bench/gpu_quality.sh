@@ -6,7 +6,7 @@
 #    closed-loop expert on 512), one process per task.
 #   bash bench/gpu_quality.sh [QUALITY_TIMEOUT_S]
 set -uo pipefail
-timeout=${1:-480}
+timeout=${1:-470}
 OUT=${OUT:-runs/gpu}
 mkdir -p "$OUT" runs/q
 . bench/gpu_env.sh
@@ -19,7 +19,7 @@ bq=$!
 sleep 60  # let the quality processes compile first
 for s in clean randomized; do
   for t in place_pad stack_blocks peg_insert put_in_basket press_buttons hang_ring; do
-    timeout "$timeout" python3 scripts/phase_sweep_expert.py --setting $s --tasks $t --episodes 200 --expert-episodes 512 \
+    timeout $((timeout - 60)) python3 scripts/phase_sweep_expert.py --setting $s --tasks $t --episodes 200 --expert-episodes 512 \
       --batch-size 11056 --out runs/q/expert_sweep_${s}_$t.json > runs/q/expert_sweep_${s}_$t.log 2>&1 &
   done
 done
