@@ -5,15 +5,15 @@
 #                  loss curves and demo manifests;
 #   ckpt.tar.gz.*  the BC checkpoints (split in 15 MB parts) when training stopped at the limit:
 #                  carry them back as .gpucarry/ckpt.tar.gz.* and rerun to resume.
-#   bash bench/gpu_bases.sh [TIME_LIMIT_S]
+#   bash bench/gpu_bases.sh [TIME_LIMIT_S [key=value overrides for configs/base_shipped.toml]]
 set -uo pipefail
-limit=${1:-480}
+limit=${1:-480}; shift || true
 OUT=${OUT:-runs/gpu}
 mkdir -p "$OUT"
 . bench/gpu_env.sh
 if ls .gpucarry/ckpt.tar.gz.* >/dev/null 2>&1; then cat .gpucarry/ckpt.tar.gz.* | tar xzf -; fi
 t0=$(date +%s)
-TIME_LIMIT=$limit INSTALL=1 bash scripts/make_default_bases.sh 2>&1 | grep -v "Failed to import" | tee "$OUT/bases.log"
+TIME_LIMIT=$limit INSTALL=1 bash scripts/make_default_bases.sh configs/base_shipped.toml "$@" 2>&1 | grep -v "Failed to import" | tee "$OUT/bases.log"
 rc=${PIPESTATUS[0]}
 echo "make_default_bases rc=$rc after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/bases.log"
 files=(runs/base_shipped/*.log runs/base_shipped/*/history.json runs/base_shipped/*/loss.png runs/demos_shipped/*/manifest.json)
