@@ -19,5 +19,10 @@ echo "make_default_bases rc=$rc after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/
 files=(runs/base_shipped/*.log runs/base_shipped/*/history.json runs/base_shipped/*/loss.png runs/demos_shipped/*/manifest.json)
 [ "$rc" = 0 ] && files+=(bcp_jax/assets/base)
 tar czf "$OUT/bases.tar.gz" "${files[@]}" 2>/dev/null
-if [ "$rc" = 3 ]; then tar czf - runs/base_shipped/flow/checkpoints runs/base_shipped/act/checkpoints runs/base_shipped/*/history.json | split -b 15M - "$OUT/ckpt.tar.gz."; fi
+if [ "$rc" = 3 ]; then  # only the newest checkpoint of each base (about 17 MB each before compression)
+  latest=(); for k in flow act; do
+    d=$(ls -d runs/base_shipped/$k/checkpoints/[0-9]* 2>/dev/null | sort -t/ -k5 -n | tail -1); [ -n "$d" ] && latest+=("$d")
+  done
+  tar czf - "${latest[@]}" runs/base_shipped/*/history.json | split -b 15M - "$OUT/ckpt.tar.gz."
+fi
 ls -la "$OUT"
