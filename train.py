@@ -97,8 +97,7 @@ def cmd_demos(args) -> int:
             relabel_demos(os.path.join(args.relabel_from, setting), cfg.demos.setting_dir(setting),
                           cfg.model.horizon, cfg.demos.tasks or None, progress=print)
     demos = _ensure_demos(cfg, print)
-    counts = dict(zip(cfg.demos.settings, (c for _, c in demos.setting_ranges())))
-    print(f"{demos.actions.shape[0]} pairs {counts} from tasks {demos.manifest['loaded_tasks']} in {cfg.demos.dir}")
+    print(f"{demos.actions.shape[0]} pairs {demos.pairs_per_setting()} from tasks {demos.manifest['loaded_tasks']} in {cfg.demos.dir}")
     return 0
 
 
@@ -114,8 +113,7 @@ def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.
     avoid_cpu_lapack_deadlock("randomized" in cfg.demos.settings)
     t0 = time.time()
     demos = _ensure_demos(cfg, tqdm.write)
-    counts = dict(zip(cfg.demos.settings, (c for _, c in demos.setting_ranges())))
-    tqdm.write(f"demos: {demos.actions.shape[0]} pairs {counts}, tasks {demos.manifest['loaded_tasks']}, "
+    tqdm.write(f"demos: {demos.actions.shape[0]} pairs {demos.pairs_per_setting()}, tasks {demos.manifest['loaded_tasks']}, "
                f"batch shares {dict(zip(cfg.demos.settings, cfg.demos.weights()))} ({time.time() - t0:.0f}s)")
     bar = tqdm(total=cfg.optim.steps, desc=f"BC {cfg.model.kind}", unit="step", dynamic_ncols=True)
 

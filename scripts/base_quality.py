@@ -113,9 +113,8 @@ def main(argv=None) -> int:
                     continue
                 t0 = time.time()
                 fn = make_policy_rollout(env, policy, args.horizon, phases=[args.horizon, *(args.phases or [])])
-                keys = None if setting not in args.settings else instance_keys(
-                    args.seed + 7919 * (setting == "randomized"), args.episodes)
-                if keys is not None:
+                if setting in args.settings:
+                    keys = instance_keys(args.seed + 7919 * (setting == "randomized"), args.episodes)
                     succ, calls, steps = run_batched(fn, keys, np.full(args.episodes, args.horizon, np.int32), batch_size=args.batch)
                     lo, hi = (float(x) for x in wilson(float(succ.sum()), len(succ)))
                     row = {"policy": name, "task": task, "setting": setting, "sr": float(succ.mean()),

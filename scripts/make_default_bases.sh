@@ -16,7 +16,12 @@ mkdir -p runs/base_shipped
 # (through a file: importing mujoco may print warnings on stdout)
 python -c "import envs_mjx; open('runs/base_shipped/tasks.txt', 'w').write(' '.join(envs_mjx.list_tasks()))"
 tasks=$(cat runs/base_shipped/tasks.txt)
-settings=${SETTINGS:-clean randomized}   # must match demos.settings of $CONFIG
+python - "$CONFIG" "$@" <<'PY'
+import sys
+from bcp_jax.base.config import load_base_config
+open("runs/base_shipped/settings.txt", "w").write(" ".join(load_base_config(sys.argv[1], sys.argv[2:]).demos.settings))
+PY
+settings=$(cat runs/base_shipped/settings.txt)   # demos.settings of $CONFIG and the overrides
 # one process per task and setting share the GPU: no preallocation, each takes what it needs
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 pids=()

@@ -302,10 +302,12 @@ def test_knock_moves_the_object_and_leaves_it_standing():
     lo, hi = env.config.disturb_shift
     assert int(state.info["disturb_step"]) == 2 and lo - 1e-6 <= np.linalg.norm(shift) <= hi + 1e-6
     np.testing.assert_allclose(peg(state)[:2] - before[:2], shift, atol=2e-3)
+    speed = np.linalg.norm(np.asarray(state.data.qvel[env._free_dadr["peg"] : env._free_dadr["peg"] + 3]))
+    assert speed < 0.02  # left at rest (the old kick gave it 0.3-0.7 m/s)
     for _ in range(25):
         state = step(state, home)
-    quat = np.asarray(state.data.xquat[env._body_id["peg"]])
-    assert 1 - 2 * (quat[1] ** 2 + quat[2] ** 2) > 0.99  # still upright
+    # standing: the 8 cm peg's centre stays at 4 cm (a tipped peg lies with its centre at 1.2 cm)
+    assert abs(peg(state)[2] - before[2]) < 2e-3
     np.testing.assert_allclose(peg(state)[:2] - before[:2], shift, atol=3e-3)  # and it stayed there
 
 

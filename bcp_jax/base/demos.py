@@ -69,6 +69,15 @@ class DemoSet(NamedTuple):
     manifest: dict
     setting: np.ndarray | None = None
 
+    @property
+    def settings(self) -> tuple[str, ...]:
+        """The settings of the pairs: a mix's ``manifest["settings"]``, else its directory's one."""
+        return tuple(self.manifest.get("settings") or [self.manifest.get("setting", "clean")])
+
+    def pairs_per_setting(self) -> dict[str, int]:
+        """Number of pairs of each setting, in order."""
+        return {s: count for s, (_, count) in zip(self.settings, self.setting_ranges())}
+
     def setting_ranges(self) -> tuple[tuple[int, int], ...]:
         """``(start, count)`` of each setting's pairs, in the order of ``manifest["settings"]``."""
         if self.setting is None:

@@ -70,11 +70,10 @@ def batch_strata(cfg: BaseTrainConfig, demos: DemoSet) -> tuple[tuple[int, int, 
     """
     if demos.setting is None:
         return None
-    settings = tuple(demos.manifest["settings"])
-    if settings != tuple(cfg.demos.settings):
-        raise ValueError(f"demos hold settings {list(settings)}, config demos.settings = {list(cfg.demos.settings)}")
+    if demos.settings != tuple(cfg.demos.settings):
+        raise ValueError(f"demos hold settings {list(demos.settings)}, config demos.settings = {list(cfg.demos.settings)}")
     ranges = demos.setting_ranges()
-    for s, (_, count) in zip(settings, ranges):
+    for s, (_, count) in zip(demos.settings, ranges):
         if count == 0:
             raise ValueError(f"demos of setting {s!r} are empty (the expert succeeded in no episode?)")
     counts = setting_batch_counts(cfg.optim.batch_size, cfg.demos.weights())
@@ -103,10 +102,8 @@ def train_base(cfg: BaseTrainConfig, demos: DemoSet,
     check_demo_ids(cfg, demos)
     obs_shapes = {k: (tuple(v.shape[1:]), v.dtype.name) for k, v in demos.obs.items()}
     tasks = tuple(demos.manifest["loaded_tasks"])
-    strata = batch_strata(cfg, demos)
-    settings = tuple(demos.manifest.get("settings", [demos.manifest.get("setting", "clean")]))
     model, optimizer, train_chunk = _model_and_step(cfg, obs_shapes, tasks, int(demos.actions.shape[-1]),
-                                                    strata, settings)
+                                                    batch_strata(cfg, demos), demos.settings)
     stats = bc.dataset_stats(demos.obs, demos.actions)
     data = demo_arrays(demos)
 
@@ -155,15 +152,15 @@ def export_trained(cfg: BaseTrainConfig, result: TrainResult, demos: DemoSet, di
         return {t: {k: e[k] for k in ("num_pairs", "num_episodes", "expert_success_rate", "sha256")}
                 for t, e in manifest["tasks"].items() if t in demos.manifest["loaded_tasks"]}
 
+    settings = list(demos.settings)
     if "by_setting" in demos.manifest:  # a mix of settings (load_demo_mix)
-        strata = batch_strata(cfg, demos)
         demo_summary = {s: summary(m) for s, m in demos.manifest["by_setting"].items()}
-        mix = {"settings": demos.manifest["settings"], "setting_weights": demos.manifest["setting_weights"],
-               "pairs_per_batch": {s: n for s, (_, _, n) in zip(demos.manifest["settings"], strata)},
-               "pairs": {s: c for s, (_, c, _) in zip(demos.manifest["settings"], strata)}}
+        mix = {"settings": settings, "setting_weights": demos.manifest["setting_weights"],
+               "pairs_per_batch": dict(zip(settings, setting_batch_counts(cfg.optim.batch_size, cfg.demos.weights()))),
+               "pairs": demos.pairs_per_setting()}
     else:
-        demo_summary = {demos.manifest.get("setting", "clean"): summary(demos.manifest)}
-        mix = {"settings": [demos.manifest.get("setting", "clean")], "setting_weights": [1.0]}
+        demo_summary = {settings[0]: summary(demos.manifest)}
+        mix = {"settings": settings, "setting_weights": [1.0]}
     extra = {
         "stats": {k: np.asarray(v).tolist() for k, v in result.params["stats"].items()},
         "train": {"config": to_dict(cfg), "final_loss": result.history[-1]["loss"] if result.history else None,
