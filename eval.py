@@ -217,6 +217,28 @@ def paired_tests(rows: Sequence[dict], successes: dict[str, np.ndarray]) -> list
              **mcnemar(successes[r["strategy"]], reference)} for r in ran if r.get("kind") == "bcp"]
 
 
+# Horizons by episode time (the "where do BCP's horizons fall" figure): decisions binned by the
+# control step at which they were made, and by the horizon they chose.
+TIME_BIN_STEPS = 25
+HORIZON_BIN_EDGES = (0.5, 10.5, 20.5, 30.5, 40.5, 50.5)
+
+
+def horizons_by_time(steps_chosen: np.ndarray, episode_length: int) -> dict:
+    """Chosen horizons binned by episode time. steps_chosen `(B, D)` (0 where no decision was made)
+    -> {"time_edges", "horizon_edges", "counts" (T, K) decisions per (time bin, horizon bin),
+    "mean_horizon" (T,) mean chosen horizon per time bin (None where no decision)}."""
+    steps_chosen = np.asarray(steps_chosen)
+    start = np.cumsum(steps_chosen, axis=1) - steps_chosen  # control step at which each decision came
+    made = steps_chosen > 0
+    time_edges = np.arange(0, episode_length + TIME_BIN_STEPS, TIME_BIN_STEPS)
+    counts, _, _ = np.histogram2d(start[made], steps_chosen[made], bins=[time_edges, np.asarray(HORIZON_BIN_EDGES)])
+    totals, _ = np.histogram(start[made], bins=time_edges)
+    sums, _ = np.histogram(start[made], bins=time_edges, weights=steps_chosen[made])
+    mean = [float(s / t) if t else None for s, t in zip(sums, totals)]
+    return {"time_edges": time_edges.tolist(), "horizon_edges": list(HORIZON_BIN_EDGES),
+            "counts": counts.astype(int).tolist(), "mean_horizon": mean}
+
+
 # ----------------------------------------------------------------------------- the two commands
 
 
@@ -257,7 +279,14 @@ def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_i
                                                        PAPER_INFERENCE_SECONDS * max(1, strategy.samples)).mean()),
             "samples_per_call": strategy.samples,
             "seconds": time.time() - tic,
+            # per instance, in instance order: paired re-analysis (across tasks, other tests)
+            "successes": np.asarray(out["success"]).astype(int).tolist(),
+            "horizons_by_time": horizons_by_time(out["steps_chosen"], env.episode_length),
         }
+        if strategy.kind == "bcp":  # the head's size (paper Tables 7, 8 list trainable parameters)
+            import jax
+
+            row["trainable_params"] = int(sum(np.size(x) for x in jax.tree_util.tree_leaves(strategy.params)))
         rows.append(row)
         successes[strategy.name] = np.asarray(out["success"])
         print(f"  {task:14s} {row['strategy']:24s} SR {row['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  "
@@ -401,7 +430,7 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
 
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(cfg.seed), cfg.episodes)))
     results = {"command": command, "config": to_dict(cfg), "base": base, "candidates": list(candidates),
-               "tasks": {}}
+               "bcp_run_config": to_dict(run_config) if run_config is not None else None, "tasks": {}}
     overrides = {"episode_length": cfg.episode_length} if cfg.episode_length else {}
     # t_infer: one call on one observation of the env's layout (the networks' cost does not depend
     # on the values; a real reset would cost an MJX compile, an eager one 20-30 s on 2 CPU cores)

@@ -104,6 +104,17 @@ def test_paired_test_of_bcp_against_fixed_50():
     assert eval_cli.paired_tests(rows[1:], successes) == []  # no fixed-50 row: no test
 
 
+def test_horizons_by_time_bins_decisions_by_start_step():
+    # two episodes: 50 | 15, 20, 15 (decisions at t = 0 | 0, 15, 35); zeros are decisions not made
+    steps = np.array([[50, 0, 0], [15, 20, 15]])
+    h = eval_cli.horizons_by_time(steps, episode_length=50)
+    assert h["time_edges"] == [0, 25, 50] and len(h["counts"]) == 2
+    # t in [0, 25): 50 (horizon bin 41-50), 15 and 20 (bin 11-20); t in [25, 50): 15 (bin 11-20)
+    assert h["counts"][0] == [0, 2, 0, 0, 1] and h["counts"][1] == [0, 1, 0, 0, 0]
+    assert h["mean_horizon"] == [pytest.approx(85 / 3), 15.0]
+    assert eval_cli.horizons_by_time(np.zeros((1, 2), int), 50)["mean_horizon"] == [None, None]
+
+
 # ----------------------------------------------------------------------------- end to end
 
 
@@ -131,6 +142,10 @@ def test_compare_writes_rows_table_and_videos(tmp_path):
     # 40 steps < one chunk of 50: fixed-50 calls the base once
     assert rows["fixed-50"]["calls"] == 1.0 and rows["fixed-50"]["mean_horizon"] == 50.0
     assert rows["random"]["mean_horizon"] <= 50.0
+    for r in rows.values():  # per-instance successes and the horizons-by-time histogram
+        assert len(r["successes"]) == 2 and np.mean(r["successes"]) == pytest.approx(r["success_rate"])
+        assert np.sum(r["horizons_by_time"]["counts"]) == pytest.approx(2 * r["calls"])
+    assert rows["fixed-50"]["horizons_by_time"]["mean_horizon"][0] == 50.0  # one decision at t = 0
     table = (out / "table.md").read_text().splitlines()
     assert table[0].startswith("| task | strategy | SR [95% CI]")
     assert [line.split(" | ")[1] for line in table[2:4]] == ["fixed-50", "random"]

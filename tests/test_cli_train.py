@@ -1,9 +1,18 @@
 """`train.py` end to end: a tiny real run on MJX with the shipped flow base, and the one-line
 errors a user meets first (bad key, missing base policy, damaged archive)."""
 
+import importlib.util
 import json
+from pathlib import Path
 
 import train
+
+
+def _eval_cli():
+    spec = importlib.util.spec_from_file_location("eval_cli_train", Path(__file__).resolve().parents[1] / "eval.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _tiny(tmp_path, *extra):
@@ -26,6 +35,24 @@ def test_train_main_runs_resumes_and_archives(tmp_path, capsys):
     assert train.main(["--config", "configs/cpu.toml", "--resume-from", str(archive), *more]) == 0
     rows = (tmp_path / "again" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["step"] for r in rows] == [1, 2, 3]
+
+    # eval.py on the trained head: the run's own base, the paired test, the head's size
+    eval_cli = _eval_cli()
+    run = str(tmp_path / "again")
+    assert eval_cli.main(["compare", "--bcp-run", run, "--base", "act", "--tasks", "place_pad"]) == 2
+    assert "was trained on base_policy='flow'" in capsys.readouterr().err
+    out = tmp_path / "eval"
+    assert eval_cli.main(["compare", "--bcp-run", run, "--tasks", "place_pad", "--episode-length", "40",
+                          "--strategies", "fixed-50,bcp", "--episodes", "2", "--batch-size", "2", "--seed", "1000",
+                          "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["base"] == "flow" and results["bcp_run_config"]["head"]["width"] == 16
+    task = results["tasks"]["place_pad"]
+    bcp = task["rows"][1]
+    assert bcp["strategy"] == "bcp (step 3)" and bcp["trainable_params"] > 0
+    assert sum(map(sum, bcp["horizons_by_time"]["counts"])) == round(2 * bcp["calls"])
+    (paired,) = task["paired"]
+    assert (paired["a"], paired["b"], paired["n"]) == ("bcp (step 3)", "fixed-50", 2)
 
 
 def test_without_an_accelerator_the_cpu_config_is_announced_first(capsys):

@@ -1,0 +1,108 @@
+"""Paper Tables 5, 7 and 8 on hang_ring: each ablation is a full BCP training run, evaluated like
+the main result (eval.py compare, fixed-50 and bcp on the same held-out instances).
+
+The default configuration's row (Bernoulli head + RER, 2 encoder layers, candidates {15..50},
+temperature 1.0, constant learning rate) is the main result's hang_ring run
+(`docs/results/main/hang_ring/<setting>/`); every other row is `docs/results/ablations/<name>/
+hang_ring/<setting>/` from `CONFIG=configs/ablations/<name>.toml GROUP=ablations/<name>
+bash bench/gpu_experiment.sh abl_<name> hang_ring ...`. Rows whose results are missing are listed
+as not run. Writes the section `ablations` of --results-md and `<root>/ablations.json`.
+
+    python experiments/ablations.py --results-md docs/RESULTS.md
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments.main_result import canonical  # noqa: E402
+from experiments.report import sr_ci, write_json, write_section  # noqa: E402
+
+DEFAULT = None  # the main result's run
+# (table, group, row label, ablation name or DEFAULT)
+ROWS = (
+    ("Table 5 / 7: head and reward", "head", "RL (Softmax Head), success reward", "softmax_head"),
+    ("Table 5 / 7: head and reward", "head", "RL (Bernoulli head), success reward", "success_reward"),
+    ("Table 5 / 7: head and reward", "head", "RL (Bernoulli head) + RER (default)", DEFAULT),
+    ("Table 8: encoder layers", "layers", "1 layer", "layers_1"),
+    ("Table 8: encoder layers", "layers", "2 layers (default)", DEFAULT),
+    ("Table 8: encoder layers", "layers", "4 layers", "layers_4"),
+    ("Table 8: encoder layers", "layers", "6 layers", "layers_6"),
+    ("Table 8: candidate horizons", "candidates", "{15, 20, ..., 50} (default)", DEFAULT),
+    ("Table 8: candidate horizons", "candidates", "{20, 30, 40, 50}", "coarse_horizons"),
+    ("Table 8: rollout temperature", "temperature", "1.0 (default)", DEFAULT),
+    ("Table 8: rollout temperature", "temperature", "1.6", "temperature_1_6"),
+    ("Table 8: learning-rate schedule", "lr", "constant (default)", DEFAULT),
+    ("Table 8: learning-rate schedule", "lr", "cosine", "cosine_lr"),
+)
+
+
+def results_path(name: str | None, task: str, setting: str, main_root: str, ablation_root: str) -> str:
+    root = main_root if name is None else os.path.join(ablation_root, name)
+    return os.path.join(root, task, setting, "results.json")
+
+
+def load_row(path: str, task: str) -> dict | None:
+    """The bcp and fixed-50 rows of one eval.py compare output, or None if it is not there."""
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        results = json.load(f)
+    rows = {canonical(r): r for r in results["tasks"][task]["rows"]}
+    if "bcp" not in rows:
+        raise ValueError(f"{path}: no bcp row (evaluate with --strategies fixed-50,bcp)")
+    paired = next((p for p in results["tasks"][task].get("paired", []) if p["b"] == "fixed-50"), None)
+    return {"bcp": rows["bcp"], "fixed-50": rows.get("fixed-50"), "paired": paired,
+            "episodes": results["config"]["episodes"], "run": results["config"].get("bcp_run")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="hang_ring")
+    ap.add_argument("--setting", default="clean")
+    ap.add_argument("--main-root", default="docs/results/main")
+    ap.add_argument("--ablation-root", default="docs/results/ablations")
+    ap.add_argument("--results-md", default="")
+    args = ap.parse_args(argv)
+    out, lines, table = [], [f"### Ablations on {args.task} ({args.setting}; paper Tables 5, 7, 8)", ""], None
+    header = ("| row | trainable params | SR % [95% CI] | fixed-50 SR % (same instances) | McNemar p vs fixed-50 "
+              "| calls | exec. steps | mean E | runtime s (938.10 ms) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    missing = []
+    for title, group, label, name in ROWS:
+        path = results_path(name, args.task, args.setting, args.main_root, args.ablation_root)
+        try:
+            r = load_row(path, args.task)
+        except (ValueError, KeyError) as error:
+            print(f"ablations.py: {error}", file=sys.stderr)
+            return 1
+        if title != table:
+            lines += (["", f"**{title}**", "", header] if table else [f"**{title}**", "", header])
+            table = title
+        if r is None:
+            lines.append(f"| {label} | not run | | | | | | | |")
+            missing.append(label)
+            out.append({"table": title, "group": group, "row": label, "ablation": name, "run": None})
+            continue
+        b, f, p = r["bcp"], r["fixed-50"], r["paired"]
+        params = b.get("trainable_params")
+        fixed = "" if f is None else f"{100 * f['success_rate']:.1f}"
+        p_value = "" if p is None else f"{p['p_value']:.3g}"
+        lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {sr_ci(b)} | {fixed} | {p_value} | "
+                     f"{b['calls']:.2f} | {b['executed_steps']:.1f} | {b['mean_horizon']:.1f} | {b['runtime_paper_s']:.1f} |")
+        out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path, **r})
+    lines += ["", "Trainable parameters are the head's (the base is frozen). Rows marked *not run* have no "
+              "evaluation yet: see experiments/README.md for the command of each." if missing else "",
+              "", f"Made by `python experiments/ablations.py --task {args.task} --setting {args.setting}`."]
+    text = "\n".join(lines) + "\n"
+    write_json(os.path.join(args.ablation_root, f"ablations_{args.setting}.json"), out)
+    if args.results_md:
+        write_section(args.results_md, "ablations", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""Training curves of every BCP run (issue 11 section 5): success, calls and mean horizon against
+the training step, next to the fixed-50 reference member of the same groups.
+
+Reads each run's `metrics.jsonl` and `manifest.json` from a run directory, a run archive
+(`train.py --archive`, bench/gpu_experiment.sh's `$OUT/NAME.tar.gz`) or a folder of committed
+runs (`docs/results/runs/<name>/`), and writes `<out>/<name>.png` per run plus the section
+`training_curves` of --results-md: one line per run with its last-20-step means.
+
+    python experiments/curves.py docs/results/runs/* --out docs/results/curves --results-md docs/RESULTS.md
+    python experiments/curves.py runs/main_hang_ring --keep docs/results/runs   # also copy metrics + manifest
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tarfile
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from experiments.report import write_section  # noqa: E402
+
+WINDOW = 20  # the curves' moving average and the "last steps" of the summary
+KEPT = ("metrics.jsonl", "manifest.json")
+
+
+def read_run(source: str) -> tuple[str, list[dict], dict]:
+    """(name, metrics rows, manifest) of a run directory or a run archive."""
+    if os.path.isdir(source):
+        name = os.path.basename(os.path.normpath(source))
+        files = {k: open(os.path.join(source, k)).read() for k in KEPT if os.path.exists(os.path.join(source, k))}
+    elif source.endswith(".tar.gz"):
+        name = os.path.basename(source)[: -len(".tar.gz")]
+        with tarfile.open(source, "r:gz") as tar:
+            files = {k: tar.extractfile(k).read().decode() for k in KEPT if k in tar.getnames()}
+    else:
+        raise FileNotFoundError(f"{source}: neither a run directory nor a run archive (.tar.gz)")
+    if "metrics.jsonl" not in files:
+        raise FileNotFoundError(f"{source}: no metrics.jsonl (not a train.py run?)")
+    rows = []
+    for line in files["metrics.jsonl"].splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:  # a line torn by a kill mid-write
+            continue
+    return name, rows, json.loads(files.get("manifest.json", "{}"))
+
+
+def smooth(x: np.ndarray, window: int = WINDOW) -> np.ndarray:
+    """Trailing moving average (shorter at the start)."""
+    c = np.cumsum(np.insert(np.asarray(x, float), 0, 0.0))
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def summary(rows: list[dict]) -> dict:
+    last = rows[-WINDOW:]
+    mean = lambda k: float(np.mean([r[k] for r in last]))
+    return {"steps": int(rows[-1]["step"]), "window": len(last),
+            "success_rate": mean("charts/success_rate"), "reference_success_rate": mean("charts/reference_success_rate"),
+            "calls": mean("charts/calls"), "reference_calls": mean("charts/reference_calls"),
+            "mean_horizon": mean("charts/mean_horizon"),
+            "seconds_per_step": float(np.median([r["seconds"] for r in rows[1:] or rows]))}
+
+
+def plot(name: str, rows: list[dict], manifest: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    step = np.asarray([r["step"] for r in rows])
+    get = lambda k: np.asarray([r[k] for r in rows], float)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+    panels = (("success rate", "charts/success_rate", "charts/reference_success_rate"),
+              ("base calls per episode", "charts/calls", "charts/reference_calls"),
+              ("mean chosen horizon", "charts/mean_horizon", None))
+    for ax, (label, key, ref) in zip(axes, panels):
+        ax.plot(step, get(key), color="tab:blue", alpha=0.25)
+        ax.plot(step, smooth(get(key)), color="tab:blue", label="BCP members")
+        if ref:
+            ax.plot(step, get(ref), color="tab:gray", alpha=0.25)
+            ax.plot(step, smooth(get(ref)), color="tab:gray", label="fixed-50 reference")
+        ax.set_xlabel("training step")
+        ax.set_title(label, fontsize=9)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    cfg = manifest.get("config", {})
+    fig.suptitle(f"{name}: {cfg.get('task', '?')}, base {cfg.get('base_policy', '?')}, head "
+                 f"{cfg.get('head', {}).get('kind', '?')}, reward {cfg.get('reward', {}).get('kind', '?')} "
+                 f"(lines: {WINDOW}-step moving average)", fontsize=9)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", help="run directories or run archives (.tar.gz)")
+    ap.add_argument("--out", default="docs/results/curves")
+    ap.add_argument("--keep", default="", help="also copy each run's metrics.jsonl and manifest.json to <keep>/<name>/")
+    ap.add_argument("--results-md", default="")
+    args = ap.parse_args(argv)
+    lines = ["### Training curves", "",
+             f"Every run's curves against the fixed-50 reference member of its groups; numbers are the means of "
+             f"the last {WINDOW} steps (training rollouts, the training instances: the tables above use held-out ones).", "",
+             "| run | task | base | steps | SR | reference SR | calls | reference calls | mean E | s / step | curves |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    everything = {}
+    for source in args.runs:
+        try:
+            name, rows, manifest = read_run(source)
+        except (FileNotFoundError, KeyError, tarfile.TarError) as error:
+            print(f"curves.py: {error}", file=sys.stderr)
+            return 1
+        if not rows:
+            print(f"curves.py: {source}: metrics.jsonl is empty", file=sys.stderr)
+            return 1
+        path = os.path.join(args.out, f"{name}.png")
+        plot(name, rows, manifest, path)
+        s = summary(rows)
+        everything[name] = s
+        cfg = manifest.get("config", {})
+        rel = os.path.relpath(path, os.path.dirname(os.path.abspath(args.results_md)) if args.results_md else ".")
+        lines.append(f"| {name} | {cfg.get('task', '?')} | {cfg.get('base_policy', '?')} | {s['steps']} | "
+                     f"{s['success_rate']:.3f} | {s['reference_success_rate']:.3f} | {s['calls']:.2f} | "
+                     f"{s['reference_calls']:.2f} | {s['mean_horizon']:.1f} | {s['seconds_per_step']:.2f} | [png]({rel}) |")
+        if args.keep:
+            keep = os.path.join(args.keep, name)
+            os.makedirs(keep, exist_ok=True)
+            if os.path.isdir(source):
+                for k in KEPT:
+                    if os.path.exists(os.path.join(source, k)):
+                        shutil.copy(os.path.join(source, k), keep)
+            else:
+                with tarfile.open(source, "r:gz") as tar:
+                    for k in KEPT:
+                        if k in tar.getnames():
+                            with open(os.path.join(keep, k), "wb") as f:
+                                f.write(tar.extractfile(k).read())
+    lines += ["", f"Made by `python experiments/curves.py {' '.join(args.runs)} --out {args.out}`."]
+    text = "\n".join(lines) + "\n"
+    with open(os.path.join(args.out, "curves.json"), "w") as f:
+        json.dump(everything, f, indent=1)
+    if args.results_md:
+        write_section(args.results_md, "training_curves", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,376 @@
+"""Paper Tables 2 / 9 and Figure 4 on our suite: BCP against every baseline, per task and setting.
+
+Reads the `eval.py compare` outputs laid out as `<root>/<task>/<setting>/results.json` (one BCP
+head per task, every strategy on the same instances; bench/gpu_experiment.sh writes them) and
+writes, for each setting:
+  - the table: success with its 95 % Wilson interval, calls, executed steps, mean horizon,
+    estimated runtime with the measured t_infer and with the paper's 938.10 ms;
+  - averages over all tasks and over the low-success tasks (fixed-50 below 90 % in that setting);
+  - McNemar's exact test of BCP against fixed-50 on the paired instances, per task and pooled;
+  - the paper's targets, each with the number that decides it (computed here, never typed in);
+  - `<root>/sr_vs_runtime_<setting>.png` (Figure 4: one panel per task and the average) and
+    `<root>/horizons_by_time_<setting>.png` (where BCP's chosen horizons fall in the episode);
+and `<root>/summary.json`; with --results-md, the markdown goes into that file's section
+`--section` (experiments/report.py), else it is printed.
+
+    python experiments/main_result.py --root docs/results/main --section main_result \\
+        --results-md docs/RESULTS.md
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax.stats import mcnemar  # noqa: E402
+from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E402
+
+HEURISTICS = ("random", "action_trigger", "uncertainty", "aac")
+ALL_TASKS = 6  # the suite's tasks (envs_mjx.list_tasks()): the count targets are out of six
+LOW_SUCCESS = 0.9  # "low-success tasks": the base below 90 % at fixed-50 (the paper's split)
+COLUMNS = ("success_rate", "calls", "executed_steps", "mean_horizon", "runtime_s", "runtime_paper_s")
+
+
+def canonical(row: dict) -> str:
+    """A strategy's name across tasks: BCP rows carry their checkpoint step ("bcp (step 300)")."""
+    if row.get("kind") == "bcp":
+        return "bcp-greedy" if row["strategy"].startswith("bcp-greedy") else "bcp"
+    return row["strategy"]
+
+
+def load_results(root: str) -> dict:
+    """{setting: {task: results.json's task entry (with "rows" keyed by canonical name)}}."""
+    out: dict = {}
+    if not os.path.isdir(root):
+        raise FileNotFoundError(f"{root}: no such directory (expected {root}/<task>/<setting>/results.json)")
+    for task in sorted(os.listdir(root)):
+        for setting in ("clean", "randomized"):
+            path = os.path.join(root, task, setting, "results.json")
+            if not os.path.exists(path):
+                continue
+            with open(path) as f:
+                results = json.load(f)
+            if task not in results["tasks"]:
+                raise ValueError(f"{path} has tasks {list(results['tasks'])}, not {task!r}")
+            if results["config"]["setting"] != setting:
+                raise ValueError(f"{path} was evaluated in setting {results['config']['setting']!r}, not {setting!r}")
+            entry = dict(results["tasks"][task])
+            entry["rows"] = {canonical(r): r for r in entry["rows"]}
+            entry["base"] = results["base"]
+            entry["episodes"] = results["config"]["episodes"]
+            entry["seed"] = results["config"]["seed"]
+            out.setdefault(setting, {})[task] = entry
+    if not out:
+        raise FileNotFoundError(f"no {root}/<task>/<setting>/results.json found")
+    return out
+
+
+def strategies_of(by_task: dict) -> list[str]:
+    """Strategy names in the order of the first task, then any others."""
+    names: list[str] = []
+    for entry in by_task.values():
+        names += [n for n in entry["rows"] if n not in names]
+    return names
+
+
+def averages(by_task: dict, tasks: list[str], names: list[str]) -> dict:
+    """Mean of each column over `tasks`, per strategy; None where some task lacks it or it is n/a."""
+    out = {}
+    for name in names:
+        rows = [by_task[t]["rows"].get(name) for t in tasks]
+        if not tasks or any(r is None or r.get("not_applicable") for r in rows):
+            out[name] = None
+            continue
+        out[name] = {c: float(np.mean([r[c] for r in rows])) for c in COLUMNS}
+    return out
+
+
+def pooled_mcnemar(by_task: dict, tasks: list[str], a: str = "bcp", b: str = "fixed-50") -> dict | None:
+    """McNemar over the instances of all `tasks` together (each instance paired with itself)."""
+    sa, sb = [], []
+    for t in tasks:
+        ra, rb = by_task[t]["rows"].get(a), by_task[t]["rows"].get(b)
+        if not ra or not rb or "successes" not in ra or "successes" not in rb:
+            return None
+        sa += ra["successes"]
+        sb += rb["successes"]
+    return {"n": len(sa), **mcnemar(np.asarray(sa, np.float32), np.asarray(sb, np.float32))}
+
+
+def paired_of(entry: dict) -> dict | None:
+    for p in entry.get("paired", []):
+        if p["a"].startswith("bcp") and not p["a"].startswith("bcp-greedy") and p["b"] == "fixed-50":
+            return p
+    return None
+
+
+def targets(summary: dict) -> list[dict]:
+    """The issue's targets (the paper's directions), each with the numbers that decide it."""
+    out = []
+    clean = summary.get("clean")
+    if clean and "bcp" in clean["strategies"] and "fixed-50" in clean["strategies"]:
+        per = clean["per_task"]
+        tasks = list(per)
+        at_least = [t for t in tasks if per[t]["bcp"]["success_rate"] >= per[t]["fixed-50"]["success_rate"]]
+        # count targets are about the six tasks: undecided (None) while some are missing
+        met = len(at_least) >= 5 or (None if len(tasks) < ALL_TASKS else False)
+        if len(tasks) < ALL_TASKS and len(tasks) - len(at_least) > ALL_TASKS - 5:
+            met = False  # already more misses than the target allows
+        out.append({"target": "clean: BCP's success >= fixed-50's on at least 5 of 6 tasks",
+                    "value": f"{len(at_least)} of {len(tasks)} ({', '.join(at_least) or 'none'})", "met": met})
+        better = [t for t in tasks if (p := clean["paired"].get(t)) and p["difference"] >= 0.05 and p["p_value"] < 0.05]
+        out.append({"target": "clean: BCP above fixed-50 by >= 5 points, McNemar p < 0.05, on at least 2 tasks",
+                    "value": f"{len(better)} of {len(tasks)} ({', '.join(better) or 'none'})",
+                    "met": len(better) >= 2 or (None if len(tasks) < ALL_TASKS else False)})
+        avg = clean["average"]
+        b, f = avg.get("bcp"), avg.get("fixed-50")
+        if b and f:
+            ratio = b["calls"] / f["calls"]
+            out.append({"target": "clean: BCP's calls per episode at most 1.3x fixed-50's (mean over tasks)",
+                        "value": f"{b['calls']:.2f} vs {f['calls']:.2f} ({ratio:.2f}x)", "met": ratio <= 1.3})
+            out.append({"target": "clean: BCP's runtime with t_infer = 938.10 ms at most fixed-50's (mean over tasks)",
+                        "value": f"{b['runtime_paper_s']:.1f} s vs {f['runtime_paper_s']:.1f} s",
+                        "met": b["runtime_paper_s"] <= f["runtime_paper_s"]})
+            beaten, lost = [], []
+            for h in HEURISTICS:
+                if avg.get(h) is None:
+                    continue
+                (beaten if b["success_rate"] > avg[h]["success_rate"] else lost).append(h)
+            out.append({"target": "clean: BCP's mean success above every heuristic's (random, action trigger, uncertainty, AAC)",
+                        "value": f"above {', '.join(beaten) or 'none'}; not above {', '.join(lost) or 'none'}",
+                        "met": not lost and bool(beaten)})
+    rand = summary.get("randomized")
+    if rand and rand["average"].get("bcp") and rand["average"].get("fixed-50"):
+        b, f = rand["average"]["bcp"], rand["average"]["fixed-50"]
+        out.append({"target": "randomized (never trained on): BCP's mean success not below fixed-50's",
+                    "value": f"{pct(b['success_rate'])} vs {pct(f['success_rate'])} %",
+                    "met": b["success_rate"] >= f["success_rate"]})
+    return out
+
+
+def summarize(results: dict) -> dict:
+    summary = {}
+    for setting, by_task in results.items():
+        tasks = list(by_task)
+        names = strategies_of(by_task)
+        low = [t for t in tasks if (f := by_task[t]["rows"].get("fixed-50")) and not f.get("not_applicable")
+               and f["success_rate"] < LOW_SUCCESS]
+        summary[setting] = {
+            "tasks": tasks, "strategies": names, "low_success_tasks": low,
+            "per_task": {t: {n: by_task[t]["rows"][n] for n in names if n in by_task[t]["rows"]} for t in tasks},
+            "average": averages(by_task, tasks, names),
+            "average_low_success": averages(by_task, low, names),
+            "paired": {t: p for t in tasks if (p := paired_of(by_task[t]))},
+            "pooled_paired": pooled_mcnemar(by_task, tasks),
+            "episodes": sorted({by_task[t]["episodes"] for t in tasks}),
+            "seeds": sorted({by_task[t]["seed"] for t in tasks}),
+            "bases": sorted({by_task[t]["base"] for t in tasks}),
+            "inference_seconds": {t: by_task[t]["inference_seconds"] for t in tasks},
+        }
+    summary["targets"] = targets(summary)
+    return summary
+
+
+def _row_cells(row: dict | None) -> str:
+    if row is None:
+        return "n/a | | | | | "
+    if row.get("not_applicable"):
+        return "n/a (deterministic base) | | | | | "
+    return (f"{sr_ci(row)} | {row['calls']:.2f} | {row['executed_steps']:.1f} | {row['mean_horizon']:.1f} | "
+            f"{row['runtime_s']:.2f} | {row['runtime_paper_s']:.1f}")
+
+
+def _avg_cells(avg: dict | None) -> str:
+    if avg is None:
+        return "n/a | | | | | "
+    return (f"{pct(avg['success_rate'])} | {avg['calls']:.2f} | {avg['executed_steps']:.1f} | "
+            f"{avg['mean_horizon']:.1f} | {avg['runtime_s']:.2f} | {avg['runtime_paper_s']:.1f}")
+
+
+HEADER = ("| {first} | strategy | SR % [95% CI] | calls | exec. steps | mean E | runtime s (measured t_infer) "
+          "| runtime s (938.10 ms) |\n| --- | --- | --- | --- | --- | --- | --- | --- |")
+
+
+def render(summary: dict, title: str, root: str) -> str:
+    lines = [f"### {title}", ""]
+    for setting in ("clean", "randomized"):
+        s = summary.get(setting)
+        if not s:
+            continue
+        t_infer = np.mean(list(s["inference_seconds"].values()))
+        lines += [f"#### {setting}", "",
+                  f"Base {', '.join(s['bases'])}; {', '.join(map(str, s['episodes']))} episodes per row, the same "
+                  f"instances for every strategy (eval seed {', '.join(map(str, s['seeds']))}); measured "
+                  f"t_infer {1000 * t_infer:.1f} ms per call.", "", HEADER.format(first="task")]
+        for t in s["tasks"]:
+            for n in s["strategies"]:
+                lines.append(f"| {t} | {n} | {_row_cells(s['per_task'][t].get(n))} |")
+        lines += ["", f"Averages over tasks (low-success: fixed-50 below {LOW_SUCCESS:.0%} in this setting: "
+                  f"{', '.join(s['low_success_tasks']) or 'none'}):", "", HEADER.format(first="tasks")]
+        for label, key in (("all", "average"), ("low-success", "average_low_success")):
+            if key == "average_low_success" and not s["low_success_tasks"]:
+                continue
+            for n in s["strategies"]:
+                lines.append(f"| {label} | {n} | {_avg_cells(s[key].get(n))} |")
+        if s["paired"]:
+            lines += ["", "BCP against fixed-50 on the paired instances (exact McNemar):", "",
+                      "| task | SR_BCP - SR_fixed-50 | only BCP succeeds | only fixed-50 succeeds | p |",
+                      "| --- | --- | --- | --- | --- |"]
+            for t, p in s["paired"].items():
+                lines.append(f"| {t} | {100 * p['difference']:+.1f} pts | {p['only_a']} | {p['only_b']} | {p['p_value']:.3g} |")
+            if s["pooled_paired"]:
+                p = s["pooled_paired"]
+                lines.append(f"| all ({p['n']} instances) | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
+                             f"{p['only_b']} | {p['p_value']:.3g} |")
+        lines += ["", f"![success against runtime, {setting}]({os.path.relpath(_fig(root, 'sr_vs_runtime', setting), 'docs')})"]
+        if any("bcp" in s["per_task"][t] for t in s["tasks"]):
+            lines += [f"![BCP's horizons by episode time, {setting}]"
+                      f"({os.path.relpath(_fig(root, 'horizons_by_time', setting), 'docs')})"]
+        lines.append("")
+    if summary["targets"]:
+        lines += ["Targets (the paper's directions):", "", "| target | here | met |", "| --- | --- | --- |"]
+        verdict = {True: "yes", False: "**no**", None: "not yet (tasks missing)"}
+        lines += [f"| {t['target']} | {t['value']} | {verdict[t['met']]} |" for t in summary["targets"]]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _fig(root: str, stem: str, setting: str) -> str:
+    return os.path.join(root, f"{stem}_{setting}.png")
+
+
+def plot_strategies(summary: dict, root: str) -> list[str]:
+    """Figure 4: success (95 % CI) against estimated runtime (paper's t_infer), one point per
+    strategy, one panel per task and one for the average."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for setting in ("clean", "randomized"):
+        s = summary.get(setting)
+        if not s:
+            continue
+        panels = [*s["tasks"], "average"]
+        cols = min(4, len(panels))
+        rows = -(-len(panels) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
+        colors = {n: plt.cm.tab10(i % 10) for i, n in enumerate(s["strategies"])}
+        for ax, panel in zip(axes.flat, panels):
+            for n in s["strategies"]:
+                if panel == "average":
+                    r = s["average"].get(n)
+                    if r is None:
+                        continue
+                    ax.plot(r["runtime_paper_s"], r["success_rate"], "o", color=colors[n], label=n)
+                else:
+                    r = s["per_task"][panel].get(n)
+                    if r is None or r.get("not_applicable"):
+                        continue
+                    ax.errorbar(r["runtime_paper_s"], r["success_rate"],
+                                yerr=[[r["success_rate"] - r["ci_lo"]], [r["ci_hi"] - r["success_rate"]]],
+                                fmt="o", color=colors[n], capsize=2, label=n)
+            ax.set_title(panel, fontsize=9)
+            ax.grid(True, alpha=0.3)
+            ax.set_xlabel("runtime per episode (s, t_infer 938.10 ms)", fontsize=7)
+            ax.set_ylabel("success rate", fontsize=7)
+        for ax in list(axes.flat)[len(panels):]:
+            ax.axis("off")
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 9), fontsize=7)
+        fig.suptitle(f"success against estimated runtime ({setting}; paper Fig. 4)", fontsize=10)
+        fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+        path = _fig(root, "sr_vs_runtime", setting)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def plot_horizons(summary: dict, root: str) -> list[str]:
+    """Where BCP's horizons fall: per task, the share of decisions in each horizon bin by episode
+    time (stacked bars) and the mean chosen horizon (line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for setting in ("clean", "randomized"):
+        s = summary.get(setting)
+        if not s:
+            continue
+        tasks = [t for t in s["tasks"] if "horizons_by_time" in s["per_task"][t].get("bcp", {})]
+        if not tasks:
+            continue
+        cols = min(3, len(tasks))
+        rows = -(-len(tasks) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+        for ax, t in zip(axes.flat, tasks):
+            h = s["per_task"][t]["bcp"]["horizons_by_time"]
+            counts = np.asarray(h["counts"], float)  # (T, K)
+            edges = np.asarray(h["time_edges"])
+            share = counts / np.maximum(counts.sum(1, keepdims=True), 1)
+            bottom = np.zeros(len(share))
+            width = np.diff(edges)
+            hedges = h["horizon_edges"]
+            for k in range(share.shape[1]):
+                label = f"E {int(hedges[k] + 0.5)}-{int(hedges[k + 1] - 0.5)}"
+                ax.bar(edges[:-1], share[:, k], width=width, bottom=bottom, align="edge",
+                       color=plt.cm.viridis(k / max(1, share.shape[1] - 1)), label=label, alpha=0.8)
+                bottom += share[:, k]
+            twin = ax.twinx()
+            mean = np.asarray([np.nan if m is None else m for m in h["mean_horizon"]], float)
+            twin.plot(edges[:-1] + width / 2, mean, "k.-", label="mean E")
+            twin.set_ylim(0, 52)
+            twin.set_ylabel("mean chosen E", fontsize=7)
+            ax.set_title(t, fontsize=9)
+            ax.set_xlabel("episode step of the decision", fontsize=7)
+            ax.set_ylabel("share of decisions", fontsize=7)
+        for ax in list(axes.flat)[len(tasks):]:
+            ax.axis("off")
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
+        fig.suptitle(f"BCP's chosen horizons by episode time ({setting})", fontsize=10)
+        fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+        path = _fig(root, "horizons_by_time", setting)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", default="docs/results/main", help="<root>/<task>/<setting>/results.json")
+    ap.add_argument("--title", default="Main result: BCP on the shipped flow base (paper Tables 2, 9; Fig. 4)")
+    ap.add_argument("--section", default="main_result", help="section name in --results-md")
+    ap.add_argument("--results-md", default="", help="write the section into this file (e.g. docs/RESULTS.md)")
+    args = ap.parse_args(argv)
+    try:
+        results = load_results(args.root)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"main_result.py: {error}", file=sys.stderr)
+        return 1
+    summary = summarize(results)
+    plot_strategies(summary, args.root)
+    plot_horizons(summary, args.root)
+    write_json(os.path.join(args.root, "summary.json"), summary)
+    text = render(summary, args.title, args.root)
+    command = f"python experiments/main_result.py --root {args.root}" + (
+        f" --section {args.section} --results-md {args.results_md}" if args.results_md else "")
+    text = f"{text}\nMade by `{command}` from `{args.root}/*/*/results.json`.\n"
+    if args.results_md:
+        write_section(args.results_md, args.section, text)
+        print(f"wrote section {args.section!r} of {args.results_md}, {args.root}/summary.json and figures")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""Shared by the experiment scripts: docs/RESULTS.md is one file whose sections are each written
+by one script. A section lives between `<!-- section: NAME -->` and `<!-- /section: NAME -->`;
+`write_section` replaces what is between the two markers (or appends the section), so rerunning
+a script rewrites its section and leaves the others (and any text outside markers) alone.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+
+RESULTS_MD = "docs/RESULTS.md"
+
+
+def _markers(name: str) -> tuple[str, str]:
+    if not re.fullmatch(r"[a-z0-9_]+", name):
+        raise ValueError(f"section name {name!r}: use lower-case letters, digits and '_'")
+    return f"<!-- section: {name} -->", f"<!-- /section: {name} -->"
+
+
+def write_section(path: str, name: str, body: str) -> None:
+    """Puts `body` (markdown) between the markers of section `name` in `path` (created if missing)."""
+    start, end = _markers(name)
+    text = open(path).read() if os.path.exists(path) else ""
+    block = f"{start}\n{body.rstrip()}\n{end}"
+    if start in text:
+        if end not in text:
+            raise ValueError(f"{path}: section {name!r} has its start marker but not {end!r}")
+        before, rest = text.split(start, 1)
+        _, after = rest.split(end, 1)
+        text = before + block + after
+    else:
+        text = text.rstrip() + ("\n\n" if text.strip() else "") + block + "\n"
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def read_section(path: str, name: str) -> str | None:
+    """The body of section `name` in `path`, or None."""
+    start, end = _markers(name)
+    if not os.path.exists(path):
+        return None
+    text = open(path).read()
+    if start not in text or end not in text:
+        return None
+    return text.split(start, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def write_json(path: str, data) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(data, f, indent=1)
+
+
+def pct(x: float | None, digits: int = 1) -> str:
+    return "n/a" if x is None else f"{100 * x:.{digits}f}"
+
+
+def sr_ci(row: dict) -> str:
+    """'45.5 [38.8, 52.4]' (percent) for a result row with success_rate, ci_lo, ci_hi."""
+    return f"{pct(row['success_rate'])} [{pct(row['ci_lo'])}, {pct(row['ci_hi'])}]"

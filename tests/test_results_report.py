@@ -1,0 +1,172 @@
+"""The docs/RESULTS.md writers (experiments/report.py, experiments/main_result.py) on eval.py
+compare outputs written here by hand in eval.py's results.json layout (no simulator involved:
+these scripts only aggregate what eval.py measured)."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from bcp_jax.stats import mcnemar, wilson  # noqa: E402
+from experiments import main_result, report  # noqa: E402
+
+
+def test_write_section_replaces_only_its_own_block(tmp_path):
+    path = str(tmp_path / "RESULTS.md")
+    report.write_section(path, "one", "first body")
+    report.write_section(path, "two", "second body")
+    with open(path, "a") as f:
+        f.write("\nhand-written text\n")
+    report.write_section(path, "one", "new body\nline 2")
+    text = open(path).read()
+    assert report.read_section(path, "one") == "new body\nline 2"
+    assert report.read_section(path, "two") == "second body"
+    assert "first body" not in text and "hand-written text" in text
+    assert text.index("section: one") < text.index("section: two")  # replaced in place
+    with pytest.raises(ValueError, match="section name"):
+        report.write_section(path, "Bad Name", "x")
+
+
+def _row(name, kind, successes, calls, steps=180.0, horizon=40.0, t_infer=0.01):
+    successes = [int(s) for s in successes]
+    n, k = len(successes), sum(successes)
+    lo, hi = wilson(k, n)
+    return {"strategy": name, "kind": kind, "success_rate": k / n, "ci_lo": lo, "ci_hi": hi, "calls": calls,
+            "executed_steps": steps, "mean_horizon": horizon, "runtime_s": steps * 0.02 + calls * t_infer,
+            "runtime_paper_s": steps * 0.02 + calls * 0.93810, "samples_per_call": 1, "successes": successes,
+            "horizons_by_time": {"time_edges": [0, 25, 50], "horizon_edges": [0.5, 10.5, 20.5, 30.5, 40.5, 50.5],
+                                 "counts": [[0, 1, 0, 0, 3], [0, 0, 2, 0, 0]], "mean_horizon": [42.0, 20.0]}}
+
+
+def _write(root, task, setting, rows, seed=1000):
+    from bcp_jax.stats import mcnemar as exact
+
+    by = {r["strategy"]: r for r in rows}
+    paired = [{"a": r["strategy"], "b": "fixed-50", "n": len(r["successes"]),
+               **exact(np.asarray(r["successes"], np.float32), np.asarray(by["fixed-50"]["successes"], np.float32))}
+              for r in rows if r["kind"] == "bcp"]
+    results = {"command": "compare", "base": "flow", "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
+                                                                  "seed": seed},
+               "tasks": {task: {"inference_seconds": 0.01, "episode_length": 50, "rows": rows, "paired": paired}}}
+    d = os.path.join(root, task, setting)
+    os.makedirs(d)
+    with open(os.path.join(d, "results.json"), "w") as f:
+        json.dump(results, f)
+
+
+def _suite(root):
+    rng = np.random.default_rng(0)
+    n = 40
+    # task a: BCP clearly better than fixed-50 (low-success task); task b: both near-perfect
+    fixed_a = (rng.random(n) < 0.3).astype(int)
+    bcp_a = np.maximum(fixed_a, rng.random(n) < 0.6).astype(int)
+    rows_a = [_row("fixed-50", "fixed", fixed_a, 4.0), _row("random", "random", rng.random(n) < 0.3, 6.0),
+              {"strategy": "aac", "kind": "aac", "not_applicable": True, "reason": "deterministic"},
+              _row("bcp (step 300)", "bcp", bcp_a, 4.5)]
+    rows_b = [_row("fixed-50", "fixed", np.ones(n), 4.0), _row("random", "random", np.ones(n), 6.0),
+              _row("aac", "aac", np.ones(n), 9.0), _row("bcp (step 280)", "bcp", np.ones(n), 4.2)]
+    _write(root, "a", "clean", rows_a)
+    _write(root, "b", "clean", rows_b)
+    _write(root, "a", "randomized", [_row("fixed-50", "fixed", fixed_a, 4.0), _row("bcp (step 300)", "bcp", fixed_a, 4.0)])
+    return fixed_a, bcp_a
+
+
+def test_main_result_tables_averages_tests_and_targets(tmp_path):
+    root = str(tmp_path / "main")
+    fixed_a, bcp_a = _suite(root)
+    summary = main_result.summarize(main_result.load_results(root))
+    clean = summary["clean"]
+    assert clean["tasks"] == ["a", "b"] and clean["strategies"] == ["fixed-50", "random", "aac", "bcp"]
+    assert clean["low_success_tasks"] == ["a"]  # fixed-50 below 90 %
+    avg = clean["average"]
+    assert avg["bcp"]["success_rate"] == pytest.approx((bcp_a.mean() + 1.0) / 2)
+    assert avg["bcp"]["calls"] == pytest.approx((4.5 + 4.2) / 2)
+    assert avg["aac"] is None  # n/a on one task: no average
+    assert clean["average_low_success"]["bcp"]["success_rate"] == pytest.approx(bcp_a.mean())
+    # the pooled paired test concatenates the instances of both tasks
+    pooled = mcnemar(np.concatenate([bcp_a, np.ones(40)]).astype(np.float32),
+                     np.concatenate([fixed_a, np.ones(40)]).astype(np.float32))
+    assert clean["pooled_paired"]["n"] == 80 and clean["pooled_paired"]["p_value"] == pytest.approx(pooled["p_value"])
+    assert len(summary["targets"]) == 6
+    met = {t["target"]: t["met"] for t in summary["targets"]}
+    # count targets are out of six tasks: undecided with two of them evaluated
+    assert met["clean: BCP's success >= fixed-50's on at least 5 of 6 tasks"] is None
+    assert met["clean: BCP above fixed-50 by >= 5 points, McNemar p < 0.05, on at least 2 tasks"] is None
+    assert met["clean: BCP's calls per episode at most 1.3x fixed-50's (mean over tasks)"] is True
+    assert met["randomized (never trained on): BCP's mean success not below fixed-50's"] is True  # equal
+    assert clean["paired"]["a"]["p_value"] < 0.05 and clean["paired"]["a"]["difference"] > 0.05
+
+
+def test_main_result_writes_section_figures_and_summary(tmp_path):
+    root = str(tmp_path / "main")
+    _suite(root)
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--results-md", md]) == 0
+    body = report.read_section(md, "main_result")
+    assert "| a | bcp |" in body and "| all | bcp |" in body and "| low-success | bcp |" in body
+    assert "n/a (deterministic base)" in body and "Targets" in body and "Made by `python experiments/main_result.py" in body
+    for stem in ("sr_vs_runtime_clean", "sr_vs_runtime_randomized", "horizons_by_time_clean"):
+        assert os.path.getsize(os.path.join(root, f"{stem}.png")) > 5000
+    with open(os.path.join(root, "summary.json")) as f:
+        assert set(json.load(f)) == {"clean", "randomized", "targets"}
+    assert main_result.main(["--root", str(tmp_path / "none")]) == 1  # missing results: an error, not a table
+
+
+def _metrics_run(run_dir, steps=30):
+    os.makedirs(run_dir)
+    with open(os.path.join(run_dir, "metrics.jsonl"), "w") as f:
+        for s in range(1, steps + 1):
+            f.write(json.dumps({"step": s, "seconds": 3.0, "charts/success_rate": s / steps,
+                                "charts/reference_success_rate": 0.5, "charts/calls": 8.0 - s / 10,
+                                "charts/reference_calls": 6.0, "charts/mean_horizon": 20 + s / 2}) + "\n")
+        f.write('{"step": 31, "seco')  # torn by a kill mid-write: skipped
+    with open(os.path.join(run_dir, "manifest.json"), "w") as f:
+        json.dump({"config": {"task": "hang_ring", "base_policy": "flow", "head": {"kind": "bernoulli"},
+                              "reward": {"kind": "rer"}}}, f)
+
+
+def test_curves_from_a_run_dir_and_an_archive(tmp_path):
+    import tarfile
+
+    from experiments import curves
+
+    _metrics_run(str(tmp_path / "run_a"))
+    _metrics_run(str(tmp_path / "staging"))
+    with tarfile.open(tmp_path / "run_b.tar.gz", "w:gz") as tar:
+        for k in ("metrics.jsonl", "manifest.json"):
+            tar.add(tmp_path / "staging" / k, arcname=k)
+    out, md, keep = tmp_path / "curves", tmp_path / "RESULTS.md", tmp_path / "kept"
+    assert curves.main([str(tmp_path / "run_a"), str(tmp_path / "run_b.tar.gz"), "--out", str(out),
+                        "--results-md", str(md), "--keep", str(keep)]) == 0
+    assert (out / "run_a.png").stat().st_size > 5000 and (out / "run_b.png").stat().st_size > 5000
+    summary = json.loads((out / "curves.json").read_text())
+    assert summary["run_b"]["steps"] == 30 and summary["run_b"]["window"] == 20
+    assert summary["run_a"]["success_rate"] == pytest.approx(np.mean(np.arange(11, 31) / 30))
+    assert (keep / "run_b" / "metrics.jsonl").exists() and (keep / "run_a" / "manifest.json").exists()
+    assert "| run_a | hang_ring | flow | 30 |" in report.read_section(str(md), "training_curves")
+    np.testing.assert_allclose(curves.smooth(np.array([1.0, 3.0, 5.0]), window=2), [1.0, 2.0, 4.0])
+    assert curves.main([str(tmp_path / "nothing"), "--out", str(out)]) == 1
+
+
+def test_ablations_table_marks_missing_runs(tmp_path):
+    from experiments import ablations
+
+    main_root, abl_root = str(tmp_path / "main"), str(tmp_path / "abl")
+    n = 20
+    rows = [_row("fixed-50", "fixed", np.arange(n) % 2, 4.0), _row("bcp (step 300)", "bcp", np.arange(n) % 4 > 0, 4.4)]
+    rows[1]["trainable_params"] = 12345
+    _write(main_root, "hang_ring", "clean", rows)
+    _write(os.path.join(abl_root, "softmax_head"), "hang_ring", "clean", rows)
+    md = str(tmp_path / "RESULTS.md")
+    assert ablations.main(["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md]) == 0
+    body = report.read_section(md, "ablations")
+    assert body.count("| 12,345 | 75.0 [") == 1 + 5  # the softmax row + the default row in all 5 tables
+    assert "| 1 layer | not run |" in body and "| cosine | not run |" in body
+    saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
+    assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
