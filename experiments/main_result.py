@@ -135,14 +135,17 @@ def targets(summary: dict) -> list[dict]:
             out.append({"target": "clean: BCP's runtime with t_infer = 938.10 ms at most fixed-50's (mean over tasks)",
                         "value": f"{b['runtime_paper_s']:.1f} s vs {f['runtime_paper_s']:.1f} s",
                         "met": b["runtime_paper_s"] <= f["runtime_paper_s"]})
-            beaten, lost = [], []
+            beaten, lost, absent = [], [], []
             for h in HEURISTICS:
-                if avg.get(h) is None:
+                if avg.get(h) is None:  # not run, or n/a on some task (a deterministic base)
+                    absent.append(h)
                     continue
                 (beaten if b["success_rate"] > avg[h]["success_rate"] else lost).append(h)
+            value = f"above {', '.join(beaten) or 'none'}; not above {', '.join(lost) or 'none'}"
+            if absent:
+                value += f"; no average for {', '.join(absent)}"
             out.append({"target": "clean: BCP's mean success above every heuristic's (random, action trigger, uncertainty, AAC)",
-                        "value": f"above {', '.join(beaten) or 'none'}; not above {', '.join(lost) or 'none'}",
-                        "met": not lost and bool(beaten)})
+                        "value": value, "met": False if lost else (None if absent else True)})
     rand = summary.get("randomized")
     if rand and rand["average"].get("bcp") and rand["average"].get("fixed-50"):
         b, f = rand["average"]["bcp"], rand["average"]["fixed-50"]
@@ -233,7 +236,7 @@ def render(summary: dict, title: str, root: str) -> str:
         lines.append("")
     if summary["targets"]:
         lines += ["Targets (the paper's directions):", "", "| target | here | met |", "| --- | --- | --- |"]
-        verdict = {True: "yes", False: "**no**", None: "not yet (tasks missing)"}
+        verdict = {True: "yes", False: "**no**", None: "undecided (tasks or strategies missing)"}
         lines += [f"| {t['target']} | {t['value']} | {verdict[t['met']]} |" for t in summary["targets"]]
         lines.append("")
     return "\n".join(lines)
