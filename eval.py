@@ -242,26 +242,57 @@ def horizons_by_time(steps_chosen: np.ndarray, episode_length: int) -> dict:
 # ----------------------------------------------------------------------------- the two commands
 
 
+def compile_rollouts(env, policy, strategies, candidates, keys, cfg: EvalConfig) -> list:
+    """Each strategy's episode function compiled for one batch (`cfg.batch_size` episodes), the
+    strategies compiling at once in `cfg.compile_workers` threads: XLA compiles outside the GIL, and
+    with ten strategies a compare spends most of its time compiling (20-30 s each)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    import jax
+
+    from bcp_jax.evaluation import make_strategy_rollout
+
+    # run_batched pads every batch to batch_size: one shape per strategy
+    key_shape = jax.ShapeDtypeStruct((cfg.batch_size, *np.shape(keys)[1:]), np.asarray(keys).dtype)
+    phase_shape = jax.ShapeDtypeStruct((cfg.batch_size,), np.int32)
+
+    def build(strategy):
+        run = make_strategy_rollout(env, policy.apply, policy.params, strategy, candidates,
+                                    phase_values=[first_horizon(strategy)])
+        return run.lower(key_shape, phase_shape).compile()
+
+    workers = cfg.compile_workers or os.cpu_count() or 1
+    if workers == 1 or len(strategies) <= 1:
+        return [build(s) for s in strategies]
+    with ThreadPoolExecutor(max_workers=min(workers, len(strategies))) as pool:
+        return list(pool.map(build, strategies))
+
+
 def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_infer: float, task: str):
     """Rows of every strategy on the same instances; returns (rows, per-instance successes)."""
     from bcp_jax.base import is_stochastic
-    from bcp_jax.evaluation import PAPER_INFERENCE_SECONDS, estimated_runtime, make_strategy_rollout
+    from bcp_jax.evaluation import PAPER_INFERENCE_SECONDS, estimated_runtime
     from bcp_jax.stats import run_batched, wilson
     from bcp_jax.strategies import needs_stochastic_base
 
     rows, successes = [], {}
-    for strategy in strategies:
+    # by position: Strategy holds arrays (the head's params), so no == between strategies
+    applicable = [i for i, s in enumerate(strategies) if not (needs_stochastic_base(s.kind) and not is_stochastic(policy.spec))]
+    tic = time.time()
+    compiled = dict(zip(applicable, compile_rollouts(env, policy, [strategies[i] for i in applicable], candidates, keys, cfg)))
+    print(f"  {task:14s} compiled {len(compiled)} rollouts in {time.time() - tic:.0f}s", flush=True)
+    for index, strategy in enumerate(strategies):
         tic = time.time()
-        if needs_stochastic_base(strategy.kind) and not is_stochastic(policy.spec):
+        if index not in compiled:
             # a deterministic base (ACT) gives identical samples: nothing to measure
             rows.append({"strategy": strategy.name, "kind": strategy.kind, "not_applicable": True,
                          "reason": f"needs a stochastic base; {policy.spec.kind} is deterministic"})
             print(f"  {task:14s} {strategy.name:24s} n/a (the {policy.spec.kind} base is deterministic)")
             continue
         first = first_horizon(strategy)
-        run = make_strategy_rollout(env, policy.apply, policy.params, strategy, candidates, phase_values=[first])
         phases = np.full(len(keys), first, np.int32)
-        out = run_batched(run, keys, phases, batch_size=cfg.batch_size)
+        out = run_batched(compiled[index], keys, phases, batch_size=cfg.batch_size)
         n = len(keys)
         k = float(out["success"].sum())
         lo, hi = wilson(k, n)

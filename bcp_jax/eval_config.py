@@ -123,6 +123,8 @@ class EvalConfig:
     """Instances per strategy (per phase in a sweep); every strategy runs on the same instances."""
     batch_size: int = 100
     """Episodes per compiled batch."""
+    compile_workers: int = 0
+    """compare: strategies whose rollouts compile at once, in threads (XLA compiles outside the GIL); 0 = one per CPU core, 1 = one after another."""
     seed: int = 0
     """Seed of the instance keys (and of the sweep's bootstrap)."""
     out: str = "runs/eval"
@@ -158,6 +160,7 @@ class EvalConfig:
             raise ConfigError(f"{prefix}candidates={list(self.candidates)}: {error}") from None
         check_range(f"{prefix}episodes", self.episodes, low=1)
         check_range(f"{prefix}batch_size", self.batch_size, low=1)
+        check_range(f"{prefix}compile_workers", self.compile_workers, low=0)
         check_range(f"{prefix}seed", self.seed, low=0)
         if self.episode_length:
             check_range(f"{prefix}episode_length", self.episode_length, low=1, high=600)

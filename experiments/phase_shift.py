@@ -95,6 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep", default="docs/results/base_quality/base_quality.json")
     ap.add_argument("--json", default="docs/results/phase_shift.json")
     ap.add_argument("--md", default="docs/results/phase_shift.md")
+    ap.add_argument("--results-md", default="", help="also write the section phase_shift of this file (docs/RESULTS.md)")
     args = ap.parse_args(argv)
     with open(args.sweep) as f:
         sweep = json.load(f)
@@ -108,6 +109,13 @@ def main(argv=None) -> int:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             with open(path, "w") as f:
                 f.write(text)
+    if args.results_md:
+        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        from experiments.report import write_section
+
+        command = f"python experiments/phase_shift.py --sweep {args.sweep} --results-md {args.results_md}"
+        write_section(args.results_md, "phase_shift", "\n".join(
+            ["### Phase shift (paper Table 1, with the chi-square tests)", "", *lines, "", f"Made by `{command}`."]))
     print("\n".join(lines))
     return 0
 

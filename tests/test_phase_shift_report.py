@@ -42,6 +42,10 @@ def test_phase_shift_tables_and_outputs(tmp_path):
     assert tables["randomized"]["tasks"][0]["p_value"] == 1.0
     src = tmp_path / "sweep.json"
     src.write_text(json.dumps(sweep))
-    assert mod.main(["--sweep", str(src), "--json", str(tmp_path / "t.json"), "--md", str(tmp_path / "t.md")]) == 0
+    results_md = tmp_path / "RESULTS.md"
+    assert mod.main(["--sweep", str(src), "--json", str(tmp_path / "t.json"), "--md", str(tmp_path / "t.md"),
+                     "--results-md", str(results_md)]) == 0
     md = (tmp_path / "t.md").read_text()
     assert "| SR, mean of 2 tasks |" in md and "**randomized**" in md
+    section = results_md.read_text()
+    assert "<!-- section: phase_shift -->" in section and "| SR, mean of 2 tasks |" in section
