@@ -246,23 +246,45 @@ def _fig(root: str, stem: str, setting: str) -> str:
     return os.path.join(root, f"{stem}_{setting}.png")
 
 
-def plot_strategies(summary: dict, root: str) -> list[str]:
-    """Figure 4: success (95 % CI) against estimated runtime (paper's t_infer), one point per
-    strategy, one panel per task and one for the average."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _panels(plt, count: int, cols: int, width: float, height: float):
+    """A figure of `count` panels, `cols` a row."""
+    cols = min(cols, count)
+    rows = -(-count // cols)
+    return plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
+
+
+def _finish(plt, fig, axes, used: int, title: str, path: str, ncol: int) -> None:
+    """Blank the unused panels, one legend below (the first panel's), title, save."""
+    for ax in list(axes.flat)[used:]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), ncol) or 1, fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_strategies(summary: dict, root: str) -> list[str]:
+    """Figure 4: success (95 % CI) against estimated runtime (paper's t_infer), one point per
+    strategy, one panel per task and one for the average."""
+    plt = _pyplot()
     written = []
     for setting in ("clean", "randomized"):
         s = summary.get(setting)
         if not s:
             continue
         panels = [*s["tasks"], "average"]
-        cols = min(4, len(panels))
-        rows = -(-len(panels) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
+        fig, axes = _panels(plt, len(panels), 4, 3.6, 3.0)
         colors = {n: plt.cm.tab10(i % 10) for i, n in enumerate(s["strategies"])}
         for ax, panel in zip(axes.flat, panels):
             for n in s["strategies"]:
@@ -282,15 +304,8 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
             ax.grid(True, alpha=0.3)
             ax.set_xlabel("runtime per episode (s, t_infer 938.10 ms)", fontsize=7)
             ax.set_ylabel("success rate", fontsize=7)
-        for ax in list(axes.flat)[len(panels):]:
-            ax.axis("off")
-        handles, labels = axes.flat[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 9), fontsize=7)
-        fig.suptitle(f"success against estimated runtime ({setting}; paper Fig. 4)", fontsize=10)
-        fig.tight_layout(rect=(0, 0.06, 1, 0.96))
         path = _fig(root, "sr_vs_runtime", setting)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        _finish(plt, fig, axes, len(panels), f"success against estimated runtime ({setting}; paper Fig. 4)", path, 9)
         written.append(path)
     return written
 
@@ -298,11 +313,7 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
 def plot_horizons(summary: dict, root: str) -> list[str]:
     """Where BCP's horizons fall: per task, the share of decisions in each horizon bin by episode
     time (stacked bars) and the mean chosen horizon (line)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     written = []
     for setting in ("clean", "randomized"):
         s = summary.get(setting)
@@ -311,9 +322,7 @@ def plot_horizons(summary: dict, root: str) -> list[str]:
         tasks = [t for t in s["tasks"] if "horizons_by_time" in s["per_task"][t].get("bcp", {})]
         if not tasks:
             continue
-        cols = min(3, len(tasks))
-        rows = -(-len(tasks) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+        fig, axes = _panels(plt, len(tasks), 3, 4.2, 3.0)
         for ax, t in zip(axes.flat, tasks):
             h = s["per_task"][t]["bcp"]["horizons_by_time"]
             counts = np.asarray(h["counts"], float)  # (T, K)
@@ -335,15 +344,8 @@ def plot_horizons(summary: dict, root: str) -> list[str]:
             ax.set_title(t, fontsize=9)
             ax.set_xlabel("episode step of the decision", fontsize=7)
             ax.set_ylabel("share of decisions", fontsize=7)
-        for ax in list(axes.flat)[len(tasks):]:
-            ax.axis("off")
-        handles, labels = axes.flat[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
-        fig.suptitle(f"BCP's chosen horizons by episode time ({setting})", fontsize=10)
-        fig.tight_layout(rect=(0, 0.06, 1, 0.95))
         path = _fig(root, "horizons_by_time", setting)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        _finish(plt, fig, axes, len(tasks), f"BCP's chosen horizons by episode time ({setting})", path, 9)
         written.append(path)
     return written
 
