@@ -124,7 +124,7 @@ class EvalConfig:
     batch_size: int = 100
     """Episodes per compiled batch."""
     compile_workers: int = 0
-    """compare: strategies whose rollouts compile at once, in threads (XLA compiles outside the GIL); 0 = one per CPU core, 1 = one after another."""
+    """compare: strategies whose rollouts compile at once, in threads (XLA compiles outside the GIL); 0 = one per CPU core, 1 = one after another. No gain on a 2-core CPU (docs/BENCHMARKS.md)."""
     seed: int = 0
     """Seed of the instance keys (and of the sweep's bootstrap)."""
     out: str = "runs/eval"
