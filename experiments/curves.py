@@ -1,7 +1,7 @@
 """Training curves of every BCP run (issue 11 section 5): success, calls and mean horizon against
 the training step, next to the fixed-50 reference member of the same groups.
 
-Reads each run's `metrics.jsonl` and `manifest.json` from a run directory, a run archive
+Reads each run's `metrics.jsonl` and `bcp_manifest.json` from a run directory, a run archive
 (`train.py --archive`, bench/gpu_experiment.sh's `$OUT/NAME.tar.gz`) or a folder of committed
 runs (`docs/results/runs/<name>/`), and writes `<out>/<name>.png` per run plus the section
 `training_curves` of --results-md: one line per run with its last-20-step means.
@@ -21,10 +21,11 @@ import tarfile
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax.checkpoint import MANIFEST, METRICS  # noqa: E402
 from experiments.report import write_section  # noqa: E402
 
 WINDOW = 20  # the curves' moving average and the "last steps" of the summary
-KEPT = ("metrics.jsonl", "manifest.json")
+KEPT = (METRICS, MANIFEST)
 
 
 def read_run(source: str) -> tuple[str, list[dict], dict]:
@@ -38,15 +39,15 @@ def read_run(source: str) -> tuple[str, list[dict], dict]:
             files = {k: tar.extractfile(k).read().decode() for k in KEPT if k in tar.getnames()}
     else:
         raise FileNotFoundError(f"{source}: neither a run directory nor a run archive (.tar.gz)")
-    if "metrics.jsonl" not in files:
-        raise FileNotFoundError(f"{source}: no metrics.jsonl (not a train.py run?)")
+    if METRICS not in files:
+        raise FileNotFoundError(f"{source}: no {METRICS} (not a train.py run?)")
     rows = []
-    for line in files["metrics.jsonl"].splitlines():
+    for line in files[METRICS].splitlines():
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError:  # a line torn by a kill mid-write
             continue
-    return name, rows, json.loads(files.get("manifest.json", "{}"))
+    return name, rows, json.loads(files.get(MANIFEST, "{}"))
 
 
 def smooth(x: np.ndarray, window: int = WINDOW) -> np.ndarray:
@@ -103,7 +104,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="run directories or run archives (.tar.gz)")
     ap.add_argument("--out", default="docs/results/curves")
-    ap.add_argument("--keep", default="", help="also copy each run's metrics.jsonl and manifest.json to <keep>/<name>/")
+    ap.add_argument("--keep", default="", help="also copy each run's metrics and manifest to <keep>/<name>/")
     ap.add_argument("--results-md", default="")
     args = ap.parse_args(argv)
     lines = ["### Training curves", "",

@@ -126,7 +126,7 @@ def _metrics_run(run_dir, steps=30):
                                 "charts/reference_success_rate": 0.5, "charts/calls": 8.0 - s / 10,
                                 "charts/reference_calls": 6.0, "charts/mean_horizon": 20 + s / 2}) + "\n")
         f.write('{"step": 31, "seco')  # torn by a kill mid-write: skipped
-    with open(os.path.join(run_dir, "manifest.json"), "w") as f:
+    with open(os.path.join(run_dir, "bcp_manifest.json"), "w") as f:  # bcp_jax.checkpoint.MANIFEST
         json.dump({"config": {"task": "hang_ring", "base_policy": "flow", "head": {"kind": "bernoulli"},
                               "reward": {"kind": "rer"}}}, f)
 
@@ -139,7 +139,7 @@ def test_curves_from_a_run_dir_and_an_archive(tmp_path):
     _metrics_run(str(tmp_path / "run_a"))
     _metrics_run(str(tmp_path / "staging"))
     with tarfile.open(tmp_path / "run_b.tar.gz", "w:gz") as tar:
-        for k in ("metrics.jsonl", "manifest.json"):
+        for k in ("metrics.jsonl", "bcp_manifest.json"):
             tar.add(tmp_path / "staging" / k, arcname=k)
     out, md, keep = tmp_path / "curves", tmp_path / "RESULTS.md", tmp_path / "kept"
     assert curves.main([str(tmp_path / "run_a"), str(tmp_path / "run_b.tar.gz"), "--out", str(out),
@@ -148,7 +148,7 @@ def test_curves_from_a_run_dir_and_an_archive(tmp_path):
     summary = json.loads((out / "curves.json").read_text())
     assert summary["run_b"]["steps"] == 30 and summary["run_b"]["window"] == 20
     assert summary["run_a"]["success_rate"] == pytest.approx(np.mean(np.arange(11, 31) / 30))
-    assert (keep / "run_b" / "metrics.jsonl").exists() and (keep / "run_a" / "manifest.json").exists()
+    assert (keep / "run_b" / "metrics.jsonl").exists() and (keep / "run_a" / "bcp_manifest.json").exists()
     assert "| run_a | hang_ring | flow | 30 |" in report.read_section(str(md), "training_curves")
     np.testing.assert_allclose(curves.smooth(np.array([1.0, 3.0, 5.0]), window=2), [1.0, 2.0, 4.0])
     assert curves.main([str(tmp_path / "nothing"), "--out", str(out)]) == 1
