@@ -469,7 +469,8 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
     t_infer = measure_inference_seconds(policy.apply, policy.params, obs1)
     for task in cfg.task_names():
         env = envs_mjx.make(task, cfg.setting, **overrides)
-        task_rows = {"inference_seconds": t_infer, "episode_length": env.episode_length, "rows": []}
+        task_rows = {"inference_seconds": t_infer, "episode_length": env.episode_length,
+                     "critical_stages": [list(stage) for stage in env.critical_stages()], "rows": []}
         if command == "sweep":
             task_rows.update(sweep_task(env, policy, candidates, keys, cfg, task))
         else:

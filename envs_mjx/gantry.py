@@ -85,9 +85,17 @@ class GantryEnv(Env):
     xml: ClassVar[str] = ""
     objects: ClassVar[Sequence[ObjectSpec]] = ()
     kf_times: ClassVar[Sequence[int]] = ()
+    # the two precision-critical stages as (first, last) keyframe indices into kf_times (ENVS.md)
+    critical_keyframes: ClassVar[tuple[tuple[int, int], ...]] = ((2, 3), (6, 7))
     default_episode_length: ClassVar[int]  # the step limit `make` puts into the config
     main_object: ClassVar[str] = ""  # body kicked by the mid-episode disturbance ("" = none)
     home: ClassVar[tuple] = (0.0, 0.0, 0.18)
+
+    @classmethod
+    def critical_stages(cls) -> tuple[tuple[int, int], ...]:
+        """The precision-critical stages as (first, last) control steps, the same in every
+        instance (e.g. place_pad: grasp 60-72, release 165-177; docs/ENVS.md's table)."""
+        return tuple((int(cls.kf_times[a]), int(cls.kf_times[b])) for a, b in cls.critical_keyframes)
 
     def __init__(self, config: EnvConfig, task_id: int = 0):
         self.config = config

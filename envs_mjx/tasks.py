@@ -156,6 +156,7 @@ class PegInsert(PickPlaceEnv):
     xml = "peg_insert.xml"
     objects = (ObjectSpec("peg", "peg", (0.012, 0.012, 0.04), True), ObjectSpec("socket", "socket", (0.04, 0.04, 0.015), False))
     kf_times = (0, 35, 60, 72, 100, 145, 175, 187, 210)
+    critical_keyframes = ((2, 3), (5, 7))  # the insertion runs from above the socket to the release
     default_episode_length = 260
     main_object = "peg"
     above_z = 0.13  # finger tips clear the 8 cm peg while the hand comes in from the side
@@ -212,6 +213,7 @@ class HangRing(PickPlaceEnv):
         ObjectSpec("post", "post", (0.008, 0.008, 0.045), False, occlusion_extra=0.034),
     )
     kf_times = (0, 40, 65, 77, 105, 155, 185, 197, 220)
+    critical_keyframes = ((2, 3), (5, 7))  # lowering the ring over the post until it is let go
     default_episode_length = 270
     main_object = "ring"
     # 6 mm below the other tasks' grasp height: with the randomized setting's z calibration bias

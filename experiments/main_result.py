@@ -165,6 +165,7 @@ def summarize(results: dict) -> dict:
         summary[setting] = {
             "tasks": tasks, "strategies": names, "low_success_tasks": low,
             "per_task": {t: {n: by_task[t]["rows"][n] for n in names if n in by_task[t]["rows"]} for t in tasks},
+            "critical_stages": {t: by_task[t].get("critical_stages", []) for t in tasks},
             "average": averages(by_task, tasks, names),
             "average_low_success": averages(by_task, low, names),
             "paired": {t: p for t in tasks if (p := paired_of(by_task[t]))},
@@ -312,7 +313,8 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
 
 def plot_horizons(summary: dict, root: str) -> list[str]:
     """Where BCP's horizons fall: per task, the share of decisions in each horizon bin by episode
-    time (stacked bars) and the mean chosen horizon (line)."""
+    time (stacked bars), the mean chosen horizon (line) and the task's two precision-critical
+    stages (shaded; `critical_stages` of eval.py's results, docs/ENVS.md)."""
     plt = _pyplot()
     written = []
     for setting in ("clean", "randomized"):
@@ -336,6 +338,9 @@ def plot_horizons(summary: dict, root: str) -> list[str]:
                 ax.bar(edges[:-1], share[:, k], width=width, bottom=bottom, align="edge",
                        color=plt.cm.viridis(k / max(1, share.shape[1] - 1)), label=label, alpha=0.8)
                 bottom += share[:, k]
+            for k, (first, last) in enumerate(s["critical_stages"].get(t, [])):
+                ax.axvspan(first, last, facecolor="none", edgecolor="red", hatch="//", lw=1.2, zorder=3,
+                           label="critical stage" if k == 0 else None)
             twin = ax.twinx()
             mean = np.asarray([np.nan if m is None else m for m in h["mean_horizon"]], float)
             twin.plot(edges[:-1] + width / 2, mean, "k.-", label="mean E")

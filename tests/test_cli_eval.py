@@ -131,6 +131,7 @@ def test_compare_writes_rows_table_and_videos(tmp_path):
     assert results["config"]["episode_length"] == 40 and results["config"]["strategies"] == ["fixed-50", "random"]
     task = results["tasks"]["place_pad"]
     assert task["episode_length"] == 40 and task["paired"] == []  # no bcp row: no paired test
+    assert task["critical_stages"] == [[60, 72], [165, 177]]  # place_pad's grasp and release (ENVS.md)
     rows = {r["strategy"]: r for r in task["rows"]}
     assert list(rows) == ["fixed-50", "random"]
     for r in rows.values():

@@ -330,3 +330,18 @@ def test_expert_chunk_timing_is_instance_independent(clean_envs):
     for env in clean_envs.values():
         assert tuple(env.kf_times) == tuple(type(env).kf_times)
         assert max(env.kf_times) < env.episode_length
+
+
+def test_critical_stages_match_the_envs_doc():
+    # docs/ENVS.md's task table states the critical stages in steps; the code derives them from
+    # kf_times (eval.py records them, the results' horizons-by-time figure shades them)
+    import os
+    import re
+
+    from envs_mjx.tasks import TASKS
+
+    doc = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "ENVS.md")).read()
+    for name, cls in TASKS.items():
+        (row,) = [line for line in doc.splitlines() if line.startswith(f"| `{name}` |")]
+        stages = tuple((int(a), int(b)) for a, b in re.findall(r"(\d+)–(\d+)", row.split(" | ")[3]))
+        assert cls.critical_stages() == stages, name

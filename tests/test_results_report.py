@@ -53,7 +53,8 @@ def _write(root, task, setting, rows, seed=1000):
               for r in rows if r["kind"] == "bcp"]
     results = {"command": "compare", "base": "flow", "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
                                                                   "seed": seed},
-               "tasks": {task: {"inference_seconds": 0.01, "episode_length": 50, "rows": rows, "paired": paired}}}
+               "tasks": {task: {"inference_seconds": 0.01, "episode_length": 50, "critical_stages": [[10, 15], [30, 40]],
+                                "rows": rows, "paired": paired}}}
     d = os.path.join(root, task, setting)
     os.makedirs(d)
     with open(os.path.join(d, "results.json"), "w") as f:
@@ -84,6 +85,7 @@ def test_main_result_tables_averages_tests_and_targets(tmp_path):
     clean = summary["clean"]
     assert clean["tasks"] == ["a", "b"] and clean["strategies"] == ["fixed-50", "random", "aac", "bcp"]
     assert clean["low_success_tasks"] == ["a"]  # fixed-50 below 90 %
+    assert clean["critical_stages"]["a"] == [[10, 15], [30, 40]]
     avg = clean["average"]
     assert avg["bcp"]["success_rate"] == pytest.approx((bcp_a.mean() + 1.0) / 2)
     assert avg["bcp"]["calls"] == pytest.approx((4.5 + 4.2) / 2)
