@@ -460,7 +460,12 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
           f"{cfg.episodes} episodes per row, setting {cfg.setting}", flush=True)
 
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(cfg.seed), cfg.episodes)))
-    results = {"command": command, "config": to_dict(cfg), "base": base, "candidates": list(candidates),
+    from bcp_jax.base.export import read_policy_manifest
+
+    # which artifact, exactly: rows of separate evaluations are paired only on the same base
+    results = {"command": command, "config": to_dict(cfg), "base": base,
+               "base_sha256": read_policy_manifest(base).get("sha256"), "device_kind": jax.devices()[0].device_kind,
+               "candidates": list(candidates),
                "bcp_run_config": to_dict(run_config) if run_config is not None else None, "tasks": {}}
     overrides = {"episode_length": cfg.episode_length} if cfg.episode_length else {}
     # t_infer: one call on one observation of the env's layout (the networks' cost does not depend

@@ -32,6 +32,8 @@ from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E4
 HEURISTICS = ("random", "action_trigger", "uncertainty", "aac")
 ALL_TASKS = 6  # the suite's tasks (envs_mjx.list_tasks()): the count targets are out of six
 LOW_SUCCESS = 0.9  # "low-success tasks": the base below 90 % at fixed-50 (the paper's split)
+# what must agree before rows of two evaluations share a table: the same instances (and base)
+SAME = ("seed", "episodes", "episode_length", "setting")
 COLUMNS = ("success_rate", "calls", "executed_steps", "mean_horizon", "runtime_s", "runtime_paper_s")
 
 
@@ -61,12 +63,38 @@ def load_results(root: str) -> dict:
             entry = dict(results["tasks"][task])
             entry["rows"] = {canonical(r): r for r in entry["rows"]}
             entry["base"] = results["base"]
+            entry["base_sha256"] = results.get("base_sha256")
             entry["episodes"] = results["config"]["episodes"]
             entry["seed"] = results["config"]["seed"]
+            entry["same"] = {k: results["config"].get(k) for k in SAME}
             out.setdefault(setting, {})[task] = entry
     if not out:
         raise FileNotFoundError(f"no {root}/<task>/<setting>/results.json found")
     return out
+
+
+def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: str) -> dict:
+    """Adds the baseline rows of a separate evaluation (`bench/gpu_baselines.sh`: every heuristic
+    once per task, the head-independent rows) to each task's BCP evaluation, for the strategies
+    the BCP evaluation lacks; its own rows (fixed-50 beside bcp, the paired test) stay. Refuses
+    evaluations on other instances or another base artifact."""
+    for setting, by_task in results.items():
+        for task, entry in by_task.items():
+            other = baselines.get(setting, {}).get(task)
+            if other is None:
+                continue
+            for key in SAME:
+                if entry["same"][key] != other["same"][key]:
+                    raise ValueError(f"{baselines_root}/{task}/{setting}: {key}={other['same'][key]!r}, but "
+                                     f"{root}/{task}/{setting} has {key}={entry['same'][key]!r}: not the same instances")
+            if entry["base_sha256"] != other["base_sha256"]:
+                raise ValueError(f"{baselines_root}/{task}/{setting} was evaluated on base {other['base']} (sha256 "
+                                 f"{str(other['base_sha256'])[:12]}), {root}/{task}/{setting} on {entry['base']} "
+                                 f"({str(entry['base_sha256'])[:12]}): not the same base policy")
+            for name, row in other["rows"].items():
+                if name not in entry["rows"]:
+                    entry["rows"][name] = {**row, "source": f"{baselines_root}/{task}/{setting}"}
+    return results
 
 
 def strategies_of(by_task: dict) -> list[str]:
@@ -213,6 +241,11 @@ def render(summary: dict, title: str, root: str) -> str:
         for t in s["tasks"]:
             for n in s["strategies"]:
                 lines.append(f"| {t} | {n} | {_row_cells(s['per_task'][t].get(n))} |")
+        merged = sorted({r["source"] for t in s["tasks"] for r in s["per_task"][t].values() if "source" in r})
+        if merged:
+            lines += ["", f"Rows of the strategies missing from a task's BCP evaluation come from the separate "
+                      f"evaluation of the head-independent strategies on the same instances and base: "
+                      f"{', '.join(f'`{m}`' for m in merged)}."]
         lines += ["", f"Averages over tasks (low-success: fixed-50 below {LOW_SUCCESS:.0%} in this setting: "
                   f"{', '.join(s['low_success_tasks']) or 'none'}):", "", HEADER.format(first="tasks")]
         for label, key in (("all", "average"), ("low-success", "average_low_success")):
@@ -358,12 +391,16 @@ def plot_horizons(summary: dict, root: str) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="docs/results/main", help="<root>/<task>/<setting>/results.json")
+    ap.add_argument("--baselines-root", default="",
+                    help="rows of the head-independent strategies from a separate evaluation (bench/gpu_baselines.sh)")
     ap.add_argument("--title", default="Main result: BCP on the shipped flow base (paper Tables 2, 9; Fig. 4)")
     ap.add_argument("--section", default="main_result", help="section name in --results-md")
     ap.add_argument("--results-md", default="", help="write the section into this file (e.g. docs/RESULTS.md)")
     args = ap.parse_args(argv)
     try:
         results = load_results(args.root)
+        if args.baselines_root:
+            results = merge_baselines(results, load_results(args.baselines_root), args.root, args.baselines_root)
     except (FileNotFoundError, ValueError) as error:
         print(f"main_result.py: {error}", file=sys.stderr)
         return 1
@@ -373,6 +410,7 @@ def main(argv=None) -> int:
     write_json(os.path.join(args.root, "summary.json"), summary)
     text = render(summary, args.title, args.root)
     command = f"python experiments/main_result.py --root {args.root}" + (
+        f" --baselines-root {args.baselines_root}" if args.baselines_root else "") + (
         f" --section {args.section} --results-md {args.results_md}" if args.results_md else "")
     text = f"{text}\nMade by `{command}` from `{args.root}/*/*/results.json`.\n"
     if args.results_md:

@@ -172,3 +172,34 @@ def test_ablations_table_marks_missing_runs(tmp_path):
     assert "| 1 layer | not run |" in body and "| cosine | not run |" in body
     saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
     assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
+
+
+def test_baseline_rows_from_a_separate_evaluation_are_merged_only_on_the_same_instances(tmp_path):
+    root, baselines = str(tmp_path / "main"), str(tmp_path / "baselines")
+    n = 20
+    fixed = np.arange(n) % 2
+    _write(root, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0), _row("bcp (step 300)", "bcp", fixed, 4.1)])
+    _write(baselines, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0), _row("random", "random", fixed, 6.0)])
+    merged = main_result.merge_baselines(main_result.load_results(root), main_result.load_results(baselines),
+                                         root, baselines)
+    rows = merged["clean"]["a"]["rows"]
+    assert list(rows) == ["fixed-50", "bcp", "random"]
+    assert "source" not in rows["fixed-50"] and rows["random"]["source"] == f"{baselines}/a/clean"
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--baselines-root", baselines, "--results-md", md]) == 0
+    assert "| a | random |" in report.read_section(md, "main_result")
+    # other instances (another eval seed): refused, naming the key
+    other = str(tmp_path / "other")
+    _write(other, "a", "clean", [_row("random", "random", fixed, 6.0)], seed=7)
+    with pytest.raises(ValueError, match="seed=7"):
+        main_result.merge_baselines(main_result.load_results(root), main_result.load_results(other), root, other)
+    assert main_result.main(["--root", root, "--baselines-root", other]) == 1
+    # another base artifact: refused
+    other_base = str(tmp_path / "other_base")
+    _write(other_base, "a", "clean", [_row("random", "random", fixed, 6.0)])
+    path = os.path.join(other_base, "a", "clean", "results.json")
+    data = json.load(open(path))
+    data["base_sha256"] = "ffff" * 16
+    json.dump(data, open(path, "w"))
+    with pytest.raises(ValueError, match="not the same base policy"):
+        main_result.merge_baselines(main_result.load_results(root), main_result.load_results(other_base), root, other_base)
