@@ -25,7 +25,8 @@ mkdir -p "$OUT"
 t0=$(date +%s)
 . bench/gpu_env.sh
 log="$OUT/$name.log"
-if [ -f ".gpucarry/$name.tar.gz" ] && [ ! -f "runs/$name/manifest.json" ]; then
+# resume from the carried archive only on a machine without the run (a warm one keeps runs/)
+if [ -f ".gpucarry/$name.tar.gz" ] && [ ! -f "runs/$name/bcp_manifest.json" ]; then
   resume=(--resume-from ".gpucarry/$name.tar.gz")
 else
   resume=()
