@@ -232,7 +232,7 @@ def horizons_by_time(steps_chosen: np.ndarray, episode_length: int) -> dict:
     made = steps_chosen > 0
     time_edges = np.arange(0, episode_length + TIME_BIN_STEPS, TIME_BIN_STEPS)
     counts, _, _ = np.histogram2d(start[made], steps_chosen[made], bins=[time_edges, np.asarray(HORIZON_BIN_EDGES)])
-    totals, _ = np.histogram(start[made], bins=time_edges)
+    totals = counts.sum(1)  # the horizon bins cover 1..50, every horizon a decision can choose
     sums, _ = np.histogram(start[made], bins=time_edges, weights=steps_chosen[made])
     mean = [float(s / t) if t else None for s, t in zip(sums, totals)]
     return {"time_edges": time_edges.tolist(), "horizon_edges": list(HORIZON_BIN_EDGES),
@@ -315,9 +315,9 @@ def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_i
             "horizons_by_time": horizons_by_time(out["steps_chosen"], env.episode_length),
         }
         if strategy.kind == "bcp":  # the head's size (paper Tables 7, 8 list trainable parameters)
-            import jax
+            from bcp_jax.heads import count_params
 
-            row["trainable_params"] = int(sum(np.size(x) for x in jax.tree_util.tree_leaves(strategy.params)))
+            row["trainable_params"] = count_params(strategy.params)
         rows.append(row)
         successes[strategy.name] = np.asarray(out["success"])
         print(f"  {task:14s} {row['strategy']:24s} SR {row['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  "

@@ -13,12 +13,11 @@ as not run. Writes the section `ablations` of --results-md and `<root>/ablations
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from experiments.main_result import canonical  # noqa: E402
+from experiments.main_result import load_results, paired_of  # noqa: E402
 from experiments.report import sr_ci, write_json, write_section  # noqa: E402
 
 DEFAULT = None  # the main result's run
@@ -40,23 +39,29 @@ ROWS = (
 )
 
 
-def results_path(name: str | None, task: str, setting: str, main_root: str, ablation_root: str) -> str:
-    root = main_root if name is None else os.path.join(ablation_root, name)
-    return os.path.join(root, task, setting, "results.json")
+def results_root(name: str | None, main_root: str, ablation_root: str) -> str:
+    """Where a row's evaluation lies: the main result's for the default row, else the ablation's."""
+    return main_root if name is None else os.path.join(ablation_root, name)
 
 
-def load_row(path: str, task: str) -> dict | None:
-    """The bcp and fixed-50 rows of one eval.py compare output, or None if it is not there."""
-    if not os.path.exists(path):
+def load_row(results: dict, task: str, setting: str, root: str) -> dict | None:
+    """The bcp and fixed-50 rows of `root`'s evaluation of `task` in `setting` (`results` =
+    `load_results(root)`, {} when it has none), or None if that evaluation is not there."""
+    entry = results.get(setting, {}).get(task)
+    if entry is None:
         return None
-    with open(path) as f:
-        results = json.load(f)
-    rows = {canonical(r): r for r in results["tasks"][task]["rows"]}
-    if "bcp" not in rows:
-        raise ValueError(f"{path}: no bcp row (evaluate with --strategies fixed-50,bcp)")
-    paired = next((p for p in results["tasks"][task].get("paired", []) if p["b"] == "fixed-50"), None)
-    return {"bcp": rows["bcp"], "fixed-50": rows.get("fixed-50"), "paired": paired,
-            "episodes": results["config"]["episodes"], "run": results["config"].get("bcp_run")}
+    if "bcp" not in entry["rows"]:
+        raise ValueError(f"{root}/{task}/{setting}/results.json: no bcp row (evaluate with --strategies fixed-50,bcp)")
+    return {"bcp": entry["rows"]["bcp"], "fixed-50": entry["rows"].get("fixed-50"), "paired": paired_of(entry),
+            "episodes": entry["config"]["episodes"], "run": entry["config"].get("bcp_run")}
+
+
+def load_root(root: str) -> dict:
+    """`load_results(root)`, or {} where nothing was evaluated yet."""
+    try:
+        return load_results(root)
+    except FileNotFoundError:
+        return {}
 
 
 def main(argv=None) -> int:
@@ -70,11 +75,14 @@ def main(argv=None) -> int:
     out, lines, table = [], [f"### Ablations on {args.task} ({args.setting}; paper Tables 5, 7, 8)", ""], None
     header = ("| row | trainable params | SR % [95% CI] | fixed-50 SR % (same instances) | McNemar p vs fixed-50 "
               "| calls | exec. steps | mean E | runtime s (938.10 ms) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    missing = []
+    missing, loaded = [], {}
     for title, group, label, name in ROWS:
-        path = results_path(name, args.task, args.setting, args.main_root, args.ablation_root)
+        root = results_root(name, args.main_root, args.ablation_root)
+        path = os.path.join(root, args.task, args.setting, "results.json")
         try:
-            r = load_row(path, args.task)
+            if root not in loaded:  # the default row's (main) evaluation serves five tables: read it once
+                loaded[root] = load_root(root)
+            r = load_row(loaded[root], args.task, args.setting, root)
         except (ValueError, KeyError) as error:
             print(f"ablations.py: {error}", file=sys.stderr)
             return 1
@@ -93,8 +101,9 @@ def main(argv=None) -> int:
         lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {sr_ci(b)} | {fixed} | {p_value} | "
                      f"{b['calls']:.2f} | {b['executed_steps']:.1f} | {b['mean_horizon']:.1f} | {b['runtime_paper_s']:.1f} |")
         out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path, **r})
-    lines += ["", "Trainable parameters are the head's (the base is frozen). Rows marked *not run* have no "
-              "evaluation yet: see experiments/README.md for the command of each." if missing else "",
+    lines += ["", "Trainable parameters are the head's (the base is frozen)."
+              + (" Rows marked *not run* have no evaluation yet: see experiments/README.md for the command of each."
+                 if missing else ""),
               "", f"Made by `python experiments/ablations.py --task {args.task} --setting {args.setting}`."]
     text = "\n".join(lines) + "\n"
     write_json(os.path.join(args.ablation_root, f"ablations_{args.setting}.json"), out)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 import tarfile
 
@@ -22,14 +21,14 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.checkpoint import MANIFEST, METRICS  # noqa: E402
-from experiments.report import write_section  # noqa: E402
+from experiments.report import write_json, write_section  # noqa: E402
 
 WINDOW = 20  # the curves' moving average and the "last steps" of the summary
 KEPT = (METRICS, MANIFEST)
 
 
-def read_run(source: str) -> tuple[str, list[dict], dict]:
-    """(name, metrics rows, manifest) of a run directory or a run archive."""
+def read_files(source: str) -> tuple[str, dict[str, str]]:
+    """(name, {file: text}) of the KEPT files of a run directory or a run archive."""
     if os.path.isdir(source):
         name = os.path.basename(os.path.normpath(source))
         files = {k: open(os.path.join(source, k)).read() for k in KEPT if os.path.exists(os.path.join(source, k))}
@@ -41,13 +40,18 @@ def read_run(source: str) -> tuple[str, list[dict], dict]:
         raise FileNotFoundError(f"{source}: neither a run directory nor a run archive (.tar.gz)")
     if METRICS not in files:
         raise FileNotFoundError(f"{source}: no {METRICS} (not a train.py run?)")
+    return name, files
+
+
+def parse_run(files: dict[str, str]) -> tuple[list[dict], dict]:
+    """(metrics rows, manifest) from `read_files`' texts; a line torn by a kill mid-write is skipped."""
     rows = []
     for line in files[METRICS].splitlines():
         try:
             rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a line torn by a kill mid-write
+        except json.JSONDecodeError:
             continue
-    return name, rows, json.loads(files.get(MANIFEST, "{}"))
+    return rows, json.loads(files.get(MANIFEST, "{}"))
 
 
 def smooth(x: np.ndarray, window: int = WINDOW) -> np.ndarray:
@@ -115,7 +119,8 @@ def main(argv=None) -> int:
     everything = {}
     for source in args.runs:
         try:
-            name, rows, manifest = read_run(source)
+            name, files = read_files(source)
+            rows, manifest = parse_run(files)
         except (FileNotFoundError, KeyError, tarfile.TarError) as error:
             print(f"curves.py: {error}", file=sys.stderr)
             return 1
@@ -134,20 +139,12 @@ def main(argv=None) -> int:
         if args.keep:
             keep = os.path.join(args.keep, name)
             os.makedirs(keep, exist_ok=True)
-            if os.path.isdir(source):
-                for k in KEPT:
-                    if os.path.exists(os.path.join(source, k)):
-                        shutil.copy(os.path.join(source, k), keep)
-            else:
-                with tarfile.open(source, "r:gz") as tar:
-                    for k in KEPT:
-                        if k in tar.getnames():
-                            with open(os.path.join(keep, k), "wb") as f:
-                                f.write(tar.extractfile(k).read())
+            for k, text in files.items():
+                with open(os.path.join(keep, k), "w") as f:
+                    f.write(text)
     lines += ["", f"Made by `python experiments/curves.py {' '.join(args.runs)} --out {args.out}`."]
     text = "\n".join(lines) + "\n"
-    with open(os.path.join(args.out, "curves.json"), "w") as f:
-        json.dump(everything, f, indent=1)
+    write_json(os.path.join(args.out, "curves.json"), everything)
     if args.results_md:
         write_section(args.results_md, "training_curves", text)
     print(text)

@@ -64,9 +64,7 @@ def load_results(root: str) -> dict:
             entry["rows"] = {canonical(r): r for r in entry["rows"]}
             entry["base"] = results["base"]
             entry["base_sha256"] = results.get("base_sha256")
-            entry["episodes"] = results["config"]["episodes"]
-            entry["seed"] = results["config"]["seed"]
-            entry["same"] = {k: results["config"].get(k) for k in SAME}
+            entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
             out.setdefault(setting, {})[task] = entry
     if not out:
         raise FileNotFoundError(f"no {root}/<task>/<setting>/results.json found")
@@ -84,9 +82,10 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
             if other is None:
                 continue
             for key in SAME:
-                if entry["same"][key] != other["same"][key]:
-                    raise ValueError(f"{baselines_root}/{task}/{setting}: {key}={other['same'][key]!r}, but "
-                                     f"{root}/{task}/{setting} has {key}={entry['same'][key]!r}: not the same instances")
+                mine, theirs = entry["config"].get(key), other["config"].get(key)
+                if mine != theirs:
+                    raise ValueError(f"{baselines_root}/{task}/{setting}: {key}={theirs!r}, but "
+                                     f"{root}/{task}/{setting} has {key}={mine!r}: not the same instances")
             if entry["base_sha256"] != other["base_sha256"]:
                 raise ValueError(f"{baselines_root}/{task}/{setting} was evaluated on base {other['base']} (sha256 "
                                  f"{str(other['base_sha256'])[:12]}), {root}/{task}/{setting} on {entry['base']} "
@@ -136,6 +135,16 @@ def paired_of(entry: dict) -> dict | None:
     return None
 
 
+def count_target(hits: int, evaluated: int, needed: int) -> bool | None:
+    """A target "on at least `needed` of the six tasks": met once `needed` tasks hit, missed once
+    more tasks missed than six allow (or all six are in), undecided (None) until then."""
+    if hits >= needed:
+        return True
+    if evaluated - hits > ALL_TASKS - needed or evaluated >= ALL_TASKS:
+        return False
+    return None
+
+
 def targets(summary: dict) -> list[dict]:
     """The issue's targets (the paper's directions), each with the numbers that decide it."""
     out = []
@@ -144,16 +153,13 @@ def targets(summary: dict) -> list[dict]:
         per = clean["per_task"]
         tasks = list(per)
         at_least = [t for t in tasks if per[t]["bcp"]["success_rate"] >= per[t]["fixed-50"]["success_rate"]]
-        # count targets are about the six tasks: undecided (None) while some are missing
-        met = len(at_least) >= 5 or (None if len(tasks) < ALL_TASKS else False)
-        if len(tasks) < ALL_TASKS and len(tasks) - len(at_least) > ALL_TASKS - 5:
-            met = False  # already more misses than the target allows
         out.append({"target": "clean: BCP's success >= fixed-50's on at least 5 of 6 tasks",
-                    "value": f"{len(at_least)} of {len(tasks)} ({', '.join(at_least) or 'none'})", "met": met})
+                    "value": f"{len(at_least)} of {len(tasks)} ({', '.join(at_least) or 'none'})",
+                    "met": count_target(len(at_least), len(tasks), needed=5)})
         better = [t for t in tasks if (p := clean["paired"].get(t)) and p["difference"] >= 0.05 and p["p_value"] < 0.05]
         out.append({"target": "clean: BCP above fixed-50 by >= 5 points, McNemar p < 0.05, on at least 2 tasks",
                     "value": f"{len(better)} of {len(tasks)} ({', '.join(better) or 'none'})",
-                    "met": len(better) >= 2 or (None if len(tasks) < ALL_TASKS else False)})
+                    "met": count_target(len(better), len(tasks), needed=2)})
         avg = clean["average"]
         b, f = avg.get("bcp"), avg.get("fixed-50")
         if b and f:
@@ -198,8 +204,8 @@ def summarize(results: dict) -> dict:
             "average_low_success": averages(by_task, low, names),
             "paired": {t: p for t in tasks if (p := paired_of(by_task[t]))},
             "pooled_paired": pooled_mcnemar(by_task, tasks),
-            "episodes": sorted({by_task[t]["episodes"] for t in tasks}),
-            "seeds": sorted({by_task[t]["seed"] for t in tasks}),
+            "episodes": sorted({by_task[t]["config"]["episodes"] for t in tasks}),
+            "seeds": sorted({by_task[t]["config"]["seed"] for t in tasks}),
             "bases": sorted({by_task[t]["base"] for t in tasks}),
             "inference_seconds": {t: by_task[t]["inference_seconds"] for t in tasks},
         }
@@ -227,7 +233,8 @@ HEADER = ("| {first} | strategy | SR % [95% CI] | calls | exec. steps | mean E |
           "| runtime s (938.10 ms) |\n| --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
-def render(summary: dict, title: str, root: str) -> str:
+def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
+    """The section's markdown; figure links are relative to `md_dir`, the folder of the file it goes into."""
     lines = [f"### {title}", ""]
     for setting in ("clean", "randomized"):
         s = summary.get(setting)
@@ -263,10 +270,10 @@ def render(summary: dict, title: str, root: str) -> str:
                 p = s["pooled_paired"]
                 lines.append(f"| all ({p['n']} instances) | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
                              f"{p['only_b']} | {p['p_value']:.3g} |")
-        lines += ["", f"![success against runtime, {setting}]({os.path.relpath(_fig(root, 'sr_vs_runtime', setting), 'docs')})"]
+        lines += ["", f"![success against runtime, {setting}]({os.path.relpath(_fig(root, 'sr_vs_runtime', setting), md_dir)})"]
         if any("bcp" in s["per_task"][t] for t in s["tasks"]):
             lines += [f"![BCP's horizons by episode time, {setting}]"
-                      f"({os.path.relpath(_fig(root, 'horizons_by_time', setting), 'docs')})"]
+                      f"({os.path.relpath(_fig(root, 'horizons_by_time', setting), md_dir)})"]
         lines.append("")
     if summary["targets"]:
         lines += ["Targets (the paper's directions):", "", "| target | here | met |", "| --- | --- | --- |"]
@@ -408,7 +415,7 @@ def main(argv=None) -> int:
     plot_strategies(summary, args.root)
     plot_horizons(summary, args.root)
     write_json(os.path.join(args.root, "summary.json"), summary)
-    text = render(summary, args.title, args.root)
+    text = render(summary, args.title, args.root, os.path.dirname(args.results_md) if args.results_md else "docs")
     command = f"python experiments/main_result.py --root {args.root}" + (
         f" --baselines-root {args.baselines_root}" if args.baselines_root else "") + (
         f" --section {args.section} --results-md {args.results_md}" if args.results_md else "")
