@@ -7,7 +7,7 @@
 # Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back). Brings back:
 #   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint)
 #   $OUT/NAME_eval.tar.gz  docs/results/<group>/<task>/{clean,randomized}/ (eval outputs), when evaluated
-#   $OUT/NAME.log, $OUT/NAME_eval_{clean,randomized}.log
+#   $OUT/NAME.log (training); the evaluation logs are in NAME_eval.tar.gz (runs/NAME_eval_logs/)
 # Env: EPISODES (200), GROUP (main: docs/results/main; act / ablations/<name> for the others),
 #      STRATEGIES (all), CONFIG (configs/default.toml; an ablation's file), EVAL_ARGS (more eval.py
 #      flags), EVAL_BUDGET_S (seconds the evaluation needs; default 240), DEADLINE_S (540).
@@ -45,15 +45,17 @@ if [ "$left" -lt "$EVAL_BUDGET_S" ]; then
 fi
 # both settings side by side on the one GPU (each compiles its strategies on the host's cores)
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
+evlogs="runs/${name}_eval_logs"
+mkdir -p "$evlogs"
 pids=()
 for setting in clean randomized; do
   python3 eval.py compare --bcp-run "runs/$name" --tasks "$task" --setting "$setting" --episodes "$EPISODES" \
     --batch-size "$EPISODES" --seed 1000 --strategies "$STRATEGIES" --out "docs/results/$GROUP/$task/$setting" $EVAL_ARGS \
-    > "$OUT/${name}_eval_$setting.log" 2>&1 &
+    > "$evlogs/$setting.log" 2>&1 &
   pids+=($!)
 done
-for p in "${pids[@]}"; do wait "$p" || echo "an evaluation failed: see $OUT/${name}_eval_*.log"; done
-grep -hE "^  |McNemar|wrote" "$OUT/${name}_eval_"*.log
-tar czf "$OUT/${name}_eval.tar.gz" $(ls -d docs/results/$GROUP/$task/* 2>/dev/null) 2>/dev/null
+for p in "${pids[@]}"; do wait "$p" || { echo "an evaluation failed: its log, $evlogs/*.log, is in $OUT/${name}_eval.tar.gz"; tail -n 5 "$evlogs"/*.log; }; done
+grep -hE "^  |McNemar|wrote|compiled" "$evlogs"/*.log
+tar czf "$OUT/${name}_eval.tar.gz" $(ls -d docs/results/$GROUP/$task/* 2>/dev/null) "$evlogs" 2>/dev/null
 echo "sitting done after $(( $(date +%s) - t0 )) s"
 ls -la "$OUT"
