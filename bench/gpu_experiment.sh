@@ -4,7 +4,8 @@
 # strategy in both settings (eval.py compare, EPISODES instances, eval seed 1000: not the
 # training instances, whose keys come from the run seed's key chain).
 #   bash bench/gpu_experiment.sh NAME TASK TRAIN_LIMIT_S [train.py overrides...]
-# Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back). Brings back:
+# Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back), else from
+# docs/results/runs/NAME/run.tar.gz (committed when a session ends with the run unfinished). Brings back:
 #   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint)
 #   $OUT/NAME_eval.tar.gz  docs/results/<group>/<task>/{clean,randomized}/ (eval outputs), when evaluated
 #   $OUT/NAME.log (training); the evaluation logs are in NAME_eval.tar.gz (runs/NAME_eval_logs/)
@@ -25,11 +26,13 @@ mkdir -p "$OUT"
 t0=$(date +%s)
 . bench/gpu_env.sh
 log="$OUT/$name.log"
-# resume from the carried archive only on a machine without the run (a warm one keeps runs/)
-if [ -f ".gpucarry/$name.tar.gz" ] && [ ! -f "runs/$name/bcp_manifest.json" ]; then
-  resume=(--resume-from ".gpucarry/$name.tar.gz")
-else
-  resume=()
+# resume from the carried archive only on a machine without the run (a warm one keeps runs/);
+# docs/results/runs/NAME/run.tar.gz is the committed resume point of a run a session left unfinished
+resume=()
+if [ ! -f "runs/$name/bcp_manifest.json" ]; then
+  for archive in ".gpucarry/$name.tar.gz" "docs/results/runs/$name/run.tar.gz"; do
+    if [ -f "$archive" ]; then resume=(--resume-from "$archive"); break; fi
+  done
 fi
 python3 train.py --config "$CONFIG" --time-limit "$limit" --archive "$OUT/$name.tar.gz" "${resume[@]}" \
   out_dir="runs/$name" task="$task" "$@" 2>&1 | grep -v "Failed to import" | tr "\r" "\n" > "$log"
