@@ -64,6 +64,7 @@ def load_results(root: str) -> dict:
             entry["rows"] = {canonical(r): r for r in entry["rows"]}
             entry["base"] = results["base"]
             entry["base_sha256"] = results.get("base_sha256")
+            entry["device_kind"] = results.get("device_kind")
             entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
             out.setdefault(setting, {})[task] = entry
     if not out:
@@ -92,8 +93,22 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
                                  f"({str(entry['base_sha256'])[:12]}): not the same base policy")
             for name, row in other["rows"].items():
                 if name not in entry["rows"]:
-                    entry["rows"][name] = {**row, "source": f"{baselines_root}/{task}/{setting}"}
+                    entry["rows"][name] = {**rescale_runtime(row, other["inference_seconds"], entry["inference_seconds"]),
+                                           "source": f"{baselines_root}/{task}/{setting}",
+                                           "device_kind": other["device_kind"]}
     return results
+
+
+def rescale_runtime(row: dict, measured_seconds: float, target_seconds: float) -> dict:
+    """`row` with its measured-t_infer runtime recomputed at `target_seconds` per call: a baseline
+    evaluation on another device (e.g. the CPU) measured another t_infer, and a table's measured
+    runtimes must share one. The runtime is linear in t_infer (calls * samples * t_infer +
+    executed_steps / control_hz, bcp_jax.evaluation.estimated_runtime), so the episode means suffice."""
+    if row.get("not_applicable") or measured_seconds == target_seconds:
+        return row
+    calls_seconds = row["calls"] * max(1, row.get("samples_per_call", 1))
+    return {**row, "runtime_s": row["runtime_s"] + calls_seconds * (target_seconds - measured_seconds),
+            "runtime_rescaled_from_t_infer": measured_seconds}
 
 
 def strategies_of(by_task: dict) -> list[str]:
@@ -253,6 +268,13 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
             lines += ["", f"Rows of the strategies missing from a task's BCP evaluation come from the separate "
                       f"evaluation of the head-independent strategies on the same instances and base: "
                       f"{', '.join(f'`{m}`' for m in merged)}."]
+            rescaled = sorted({f"{r.get('device_kind')} ({1000 * r['runtime_rescaled_from_t_infer']:.1f} ms)"
+                               for t in s["tasks"] for r in s["per_task"][t].values()
+                               if "runtime_rescaled_from_t_infer" in r})
+            if rescaled:
+                lines[-1] += (f" Some were evaluated on another device ({', '.join(rescaled)} per call there): their "
+                              f"measured-t_infer runtime is recomputed at the t_infer above from their calls and "
+                              f"steps (the estimate is linear in t_infer); success, calls and steps are as measured.")
         lines += ["", f"Averages over tasks (low-success: fixed-50 below {LOW_SUCCESS:.0%} in this setting: "
                   f"{', '.join(s['low_success_tasks']) or 'none'}):", "", HEADER.format(first="tasks")]
         for label, key in (("all", "average"), ("low-success", "average_low_success")):

@@ -44,7 +44,7 @@ def _row(name, kind, successes, calls, steps=180.0, horizon=40.0, t_infer=0.01):
                                  "counts": [[0, 1, 0, 0, 3], [0, 0, 2, 0, 0]], "mean_horizon": [42.0, 20.0]}}
 
 
-def _write(root, task, setting, rows, seed=1000):
+def _write(root, task, setting, rows, seed=1000, t_infer=0.01):
     from bcp_jax.stats import mcnemar as exact
 
     by = {r["strategy"]: r for r in rows}
@@ -53,7 +53,7 @@ def _write(root, task, setting, rows, seed=1000):
               for r in rows if r["kind"] == "bcp"]
     results = {"command": "compare", "base": "flow", "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
                                                                   "seed": seed},
-               "tasks": {task: {"inference_seconds": 0.01, "episode_length": 50, "critical_stages": [[10, 15], [30, 40]],
+               "tasks": {task: {"inference_seconds": t_infer, "episode_length": 50, "critical_stages": [[10, 15], [30, 40]],
                                 "rows": rows, "paired": paired}}}
     d = os.path.join(root, task, setting)
     os.makedirs(d)
@@ -203,3 +203,23 @@ def test_baseline_rows_from_a_separate_evaluation_are_merged_only_on_the_same_in
     json.dump(data, open(path, "w"))
     with pytest.raises(ValueError, match="not the same base policy"):
         main_result.merge_baselines(main_result.load_results(root), main_result.load_results(other_base), root, other_base)
+
+
+def test_merged_baseline_runtimes_use_the_bcp_evaluations_t_infer(tmp_path):
+    """Baselines evaluated on another device (the CPU: a slower t_infer) keep their calls and steps;
+    their measured-t_infer runtime is recomputed at the BCP evaluation's t_infer."""
+    root, baselines = str(tmp_path / "main"), str(tmp_path / "baselines")
+    fixed = np.arange(20) % 2
+    _write(root, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0), _row("bcp (step 300)", "bcp", fixed, 4.1)])
+    uncertainty = {**_row("uncertainty", "uncertainty", fixed, 6.0, t_infer=0.5 * 5), "samples_per_call": 5}
+    _write(baselines, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0, t_infer=0.5), uncertainty], t_infer=0.5)
+    rows = main_result.merge_baselines(main_result.load_results(root), main_result.load_results(baselines),
+                                       root, baselines)["clean"]["a"]["rows"]
+    # 6 calls x 5 samples at 0.01 s, as if measured on the BCP evaluation's device
+    assert rows["uncertainty"]["runtime_s"] == pytest.approx(180.0 * 0.02 + 6.0 * 5 * 0.01)
+    assert rows["uncertainty"]["runtime_paper_s"] == uncertainty["runtime_paper_s"]
+    assert rows["uncertainty"]["runtime_rescaled_from_t_infer"] == 0.5
+    assert rows["fixed-50"]["runtime_s"] == pytest.approx(180.0 * 0.02 + 4.0 * 0.01)  # the BCP file's own row
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--baselines-root", baselines, "--results-md", md]) == 0
+    assert "recomputed at the t_infer above" in report.read_section(md, "main_result")
