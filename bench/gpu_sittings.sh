@@ -6,7 +6,7 @@
 # A per-run LIMIT overrides TRAIN_LIMIT_S (give the run that will finish a smaller one so its
 # evaluation fits). Env as bench/gpu_experiment.sh (STRATEGIES, GROUP, CONFIG, ...; shared by all).
 # Brings back, per run, what gpu_experiment.sh brings back (its summary is printed at the end),
-# and $OUT/smi.txt (GPU utilisation and memory every 15 s).
+# and prints the GPU utilisation and memory (nvidia-smi every 15 s, runs/smi.txt).
 set -uo pipefail
 limit=$1; shift
 OUT=${OUT:-runs/gpu}
@@ -15,7 +15,7 @@ mkdir -p "$OUT" runs
 . bench/gpu_env.sh               # install mujoco once, before the sittings start side by side
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the runs share the GPU's memory
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-(while sleep 15; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done) > "$OUT/smi.txt" 2>&1 &
+(while sleep 15; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done) > runs/smi.txt 2>&1 &
 smi=$!
 t0=$(date +%s)
 pids=(); names=()
@@ -32,6 +32,6 @@ for name in "${names[@]}"; do
   grep -vE "^(total|[-d]r)" "runs/sit_$name.txt" | tail -n 6
 done
 echo "GPU utilisation %, memory (samples every 15 s):"
-sort "$OUT/smi.txt" | uniq -c | sort -rn | head -n 6
+sort runs/smi.txt | uniq -c | sort -rn | head -n 6
 echo "all sittings done after $(( $(date +%s) - t0 )) s"
 ls -la "$OUT"
