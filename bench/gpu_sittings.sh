@@ -31,7 +31,8 @@ for name in "${names[@]}"; do
   grep -hE "it/s|s/step" "$OUT/$name.log" 2>/dev/null | tail -n 1 | tr -s ' ' | cut -c1-200
   grep -vE "^(total|[-d]r)" "runs/sit_$name.txt" | tail -n 6
 done
-echo "GPU utilisation %, memory (samples every 15 s):"
-sort runs/smi.txt | uniq -c | sort -rn | head -n 6
+echo "GPU utilisation (count of 15-s samples at each %), then the largest memory used:"
+cut -d, -f1 runs/smi.txt | sort | uniq -c | sort -rn | head -n 8 | tr '\n' ';'; echo
+cut -d, -f2 runs/smi.txt | sort -n | tail -n 1
 echo "all sittings done after $(( $(date +%s) - t0 )) s"
 ls -la "$OUT"
