@@ -26,6 +26,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax.evaluation import estimated_runtime  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E402
 
@@ -102,12 +103,12 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
 def rescale_runtime(row: dict, measured_seconds: float, target_seconds: float) -> dict:
     """`row` with its measured-t_infer runtime recomputed at `target_seconds` per call: a baseline
     evaluation on another device (e.g. the CPU) measured another t_infer, and a table's measured
-    runtimes must share one. The runtime is linear in t_infer (calls * samples * t_infer +
-    executed_steps / control_hz, bcp_jax.evaluation.estimated_runtime), so the episode means suffice."""
+    runtimes must share one. The estimate is linear in the calls and steps, so it holds for the
+    episode means; the call time covers the sampling strategies' extra samples, as in eval.py."""
     if row.get("not_applicable") or measured_seconds == target_seconds:
         return row
-    calls_seconds = row["calls"] * max(1, row.get("samples_per_call", 1))
-    return {**row, "runtime_s": row["runtime_s"] + calls_seconds * (target_seconds - measured_seconds),
+    seconds_per_call = target_seconds * max(1, row.get("samples_per_call", 1))
+    return {**row, "runtime_s": float(estimated_runtime(row["calls"], row["executed_steps"], seconds_per_call)),
             "runtime_rescaled_from_t_infer": measured_seconds}
 
 
