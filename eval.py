@@ -269,8 +269,11 @@ def compile_rollouts(env, policy, strategies, candidates, keys, cfg: EvalConfig)
         return list(pool.map(build, strategies))
 
 
-def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_infer: float, task: str):
-    """Rows of every strategy on the same instances; returns (rows, per-instance successes)."""
+def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_infer: float, task: str,
+                 on_row=lambda rows: None):
+    """Rows of every strategy on the same instances; returns (rows, per-instance successes).
+    `on_row(rows)` is called with the rows so far after each strategy (the caller saves them, so
+    an evaluation stopped midway keeps the strategies it finished)."""
     from bcp_jax.base import is_stochastic
     from bcp_jax.evaluation import PAPER_INFERENCE_SECONDS, estimated_runtime
     from bcp_jax.stats import run_batched, wilson
@@ -288,6 +291,7 @@ def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_i
             # a deterministic base (ACT) gives identical samples: nothing to measure
             rows.append({"strategy": strategy.name, "kind": strategy.kind, "not_applicable": True,
                          "reason": f"needs a stochastic base; {policy.spec.kind} is deterministic"})
+            on_row(rows)
             print(f"  {task:14s} {strategy.name:24s} n/a (the {policy.spec.kind} base is deterministic)")
             continue
         first = first_horizon(strategy)
@@ -319,6 +323,7 @@ def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_i
 
             row["trainable_params"] = count_params(strategy.params)
         rows.append(row)
+        on_row(rows)
         successes[strategy.name] = np.asarray(out["success"])
         print(f"  {task:14s} {row['strategy']:24s} SR {row['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]  "
               f"calls {row['calls']:.2f}  steps {row['executed_steps']:.1f}  E {row['mean_horizon']:.1f}  "
@@ -479,7 +484,13 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
         if command == "sweep":
             task_rows.update(sweep_task(env, policy, candidates, keys, cfg, task))
         else:
-            rows, successes = compare_task(env, policy, strategies, candidates, keys, cfg, t_infer, task)
+            def save_partial(rows, task=task, task_rows=task_rows):
+                # results.json after every strategy, marked incomplete until write_outputs
+                results["tasks"][task] = {**task_rows, "rows": list(rows)}
+                atomic_write_json(os.path.join(cfg.out, "results.json"), {**results, "complete": False})
+
+            rows, successes = compare_task(env, policy, strategies, candidates, keys, cfg, t_infer, task,
+                                           on_row=save_partial)
             task_rows["rows"] = rows
             task_rows["paired"] = paired_tests(rows, successes)
             for p in task_rows["paired"]:
@@ -490,6 +501,7 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
                 task_rows["videos"] = render_task(env, policy, ran, candidates, keys, cfg, task)
         results["tasks"][task] = task_rows
 
+    results["complete"] = True  # every task and strategy ran (saved partial files say False)
     write_outputs(results, command, cfg, atomic_write_json, atomic_write_bytes)
     return results
 

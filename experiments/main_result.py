@@ -67,6 +67,12 @@ def load_results(root: str) -> dict:
             entry["base_sha256"] = results.get("base_sha256")
             entry["device_kind"] = results.get("device_kind")
             entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
+            # eval.py saves results.json after every strategy; an evaluation stopped midway has
+            # complete=False and only the strategies it finished (older files have no key)
+            entry["complete"] = results.get("complete", True)
+            if not entry["complete"]:
+                print(f"warning: {path} is an unfinished evaluation (strategies so far: "
+                      f"{', '.join(entry['rows'])})", file=sys.stderr)
             out.setdefault(setting, {})[task] = entry
     if not out:
         raise FileNotFoundError(f"no {root}/<task>/<setting>/results.json found")

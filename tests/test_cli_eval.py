@@ -119,14 +119,29 @@ def test_horizons_by_time_bins_decisions_by_start_step():
 
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # ffmpeg is started with fork + exec
-def test_compare_writes_rows_table_and_videos(tmp_path):
+def test_compare_writes_rows_table_and_videos(tmp_path, monkeypatch):
     # one run for the rows and the videos: a separate `--render 1` run would compile the
     # fixed-50 evaluation once more (about a minute on 2 busy cores)
+    import bcp_jax.base.demos as demos
+
+    saved = []  # every results.json written, in order: one per finished strategy, then the final one
+    write_json = demos.atomic_write_json
+
+    def recording_write_json(path, obj):
+        if path.endswith("results.json"):
+            saved.append(json.loads(json.dumps(obj)))
+        write_json(path, obj)
+
+    monkeypatch.setattr(demos, "atomic_write_json", recording_write_json)
     out = tmp_path / "compare"
     argv = ["compare", *TINY, "--strategies", "fixed-50,random", "--episodes", "2", "--batch-size", "2",
             "--render", "1", "--out", str(out), "render.width=160", "render.height=120"]
     assert eval_cli.main(argv) == 0
     results = _read(out)
+    # a stopped evaluation keeps what it finished: results.json after each strategy, marked unfinished
+    assert [(r["complete"], [row["strategy"] for row in r["tasks"]["place_pad"]["rows"]]) for r in saved] == [
+        (False, ["fixed-50"]), (False, ["fixed-50", "random"]), (True, ["fixed-50", "random"])]
+    assert results == saved[-1]
     assert results["command"] == "compare" and results["base"] == "flow"
     assert results["config"]["episode_length"] == 40 and results["config"]["strategies"] == ["fixed-50", "random"]
     task = results["tasks"]["place_pad"]

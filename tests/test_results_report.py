@@ -105,6 +105,22 @@ def test_main_result_tables_averages_tests_and_targets(tmp_path):
     assert clean["paired"]["a"]["p_value"] < 0.05 and clean["paired"]["a"]["difference"] > 0.05
 
 
+def test_an_unfinished_evaluation_is_loaded_with_a_warning(tmp_path, capsys):
+    root = str(tmp_path / "main")
+    _suite(root)
+    path = os.path.join(root, "b", "clean", "results.json")
+    with open(path) as f:
+        results = json.load(f)
+    results["complete"] = False  # what eval.py saves after each strategy, until the last one
+    results["tasks"]["b"]["rows"] = results["tasks"]["b"]["rows"][:2]
+    with open(path, "w") as f:
+        json.dump(results, f)
+    loaded = main_result.load_results(root)
+    assert loaded["clean"]["b"]["complete"] is False and list(loaded["clean"]["b"]["rows"]) == ["fixed-50", "random"]
+    assert loaded["clean"]["a"]["complete"] is True  # files without the key: finished
+    assert "b/clean/results.json is an unfinished evaluation (strategies so far: fixed-50, random)" in capsys.readouterr().err
+
+
 def test_main_result_writes_section_figures_and_summary(tmp_path):
     root = str(tmp_path / "main")
     _suite(root)
