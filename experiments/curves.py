@@ -72,6 +72,14 @@ def summary(rows: list[dict]) -> dict:
             "seconds_per_step": float(np.median([r["seconds"] for r in rows[1:] or rows]))}
 
 
+def episodes_per_step(manifest: dict) -> str:
+    """Training episodes per step (envs x rollout epochs; the paper's scale is 1024), "?" if unknown:
+    the table shows it because runs at a smaller scale (a CPU's) are not the paper's runs."""
+    if "num_envs" not in manifest:
+        return "?"
+    return str(int(manifest["num_envs"]) * int(manifest.get("rollout_epochs", 1)))
+
+
 def plot(name: str, rows: list[dict], manifest: dict, path: str) -> None:
     import matplotlib
 
@@ -95,7 +103,8 @@ def plot(name: str, rows: list[dict], manifest: dict, path: str) -> None:
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
     cfg = manifest.get("config", {})
-    fig.suptitle(f"{name}: {cfg.get('task', '?')}, base {cfg.get('base_policy', '?')}, head "
+    fig.suptitle(f"{name}: {cfg.get('task', '?')}, base {cfg.get('base_policy', '?')}, "
+                 f"{episodes_per_step(manifest)} episodes/step, head "
                  f"{cfg.get('head', {}).get('kind', '?')}, reward {cfg.get('reward', {}).get('kind', '?')} "
                  f"(lines: {WINDOW}-step moving average)", fontsize=9)
     fig.tight_layout()
@@ -114,8 +123,8 @@ def main(argv=None) -> int:
     lines = ["### Training curves", "",
              f"Every run's curves against the fixed-50 reference member of its groups; numbers are the means of "
              f"the last {WINDOW} steps (training rollouts, the training instances: the tables above use held-out ones).", "",
-             "| run | task | base | steps | SR | reference SR | calls | reference calls | mean E | s / step | curves |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| run | task | base | episodes / step | steps | SR | reference SR | calls | reference calls | mean E | s / step | curves |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     everything = {}
     for source in args.runs:
         try:
@@ -133,7 +142,7 @@ def main(argv=None) -> int:
         everything[name] = s
         cfg = manifest.get("config", {})
         rel = os.path.relpath(path, os.path.dirname(os.path.abspath(args.results_md)) if args.results_md else ".")
-        lines.append(f"| {name} | {cfg.get('task', '?')} | {cfg.get('base_policy', '?')} | {s['steps']} | "
+        lines.append(f"| {name} | {cfg.get('task', '?')} | {cfg.get('base_policy', '?')} | {episodes_per_step(manifest)} | {s['steps']} | "
                      f"{s['success_rate']:.3f} | {s['reference_success_rate']:.3f} | {s['calls']:.2f} | "
                      f"{s['reference_calls']:.2f} | {s['mean_horizon']:.1f} | {s['seconds_per_step']:.2f} | [png]({rel}) |")
         if args.keep:

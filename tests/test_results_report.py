@@ -145,7 +145,8 @@ def _metrics_run(run_dir, steps=30):
                                 "charts/reference_calls": 6.0, "charts/mean_horizon": 20 + s / 2}) + "\n")
         f.write('{"step": 31, "seco')  # torn by a kill mid-write: skipped
     with open(os.path.join(run_dir, "bcp_manifest.json"), "w") as f:  # bcp_jax.checkpoint.MANIFEST
-        json.dump({"config": {"task": "hang_ring", "base_policy": "flow", "head": {"kind": "bernoulli"},
+        json.dump({"num_envs": 128, "rollout_epochs": 2,
+                   "config": {"task": "hang_ring", "base_policy": "flow", "head": {"kind": "bernoulli"},
                               "reward": {"kind": "rer"}}}, f)
 
 
@@ -167,7 +168,8 @@ def test_curves_from_a_run_dir_and_an_archive(tmp_path):
     assert summary["run_b"]["steps"] == 30 and summary["run_b"]["window"] == 20
     assert summary["run_a"]["success_rate"] == pytest.approx(np.mean(np.arange(11, 31) / 30))
     assert (keep / "run_b" / "metrics.jsonl").exists() and (keep / "run_a" / "bcp_manifest.json").exists()
-    assert "| run_a | hang_ring | flow | 30 |" in report.read_section(str(md), "training_curves")
+    # the scale (envs x rollout epochs) is a column: a smaller run is not the paper's
+    assert "| run_a | hang_ring | flow | 256 | 30 |" in report.read_section(str(md), "training_curves")
     np.testing.assert_allclose(curves.smooth(np.array([1.0, 3.0, 5.0]), window=2), [1.0, 2.0, 4.0])
     assert curves.main([str(tmp_path / "nothing"), "--out", str(out)]) == 1
 
