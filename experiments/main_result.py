@@ -340,7 +340,7 @@ def _finish(plt, fig, axes, used: int, title: str, path: str, ncol: int) -> None
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), ncol) or 1, fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # a legend wider than one panel stays whole
     plt.close(fig)
 
 
@@ -447,7 +447,8 @@ def main(argv=None) -> int:
     text = render(summary, args.title, args.root, os.path.dirname(args.results_md) if args.results_md else "docs")
     command = f"python experiments/main_result.py --root {args.root}" + (
         f" --baselines-root {args.baselines_root}" if args.baselines_root else "") + (
-        f" --section {args.section} --results-md {args.results_md}" if args.results_md else "")
+        f" --section {args.section} --results-md {args.results_md}" if args.results_md else "") + (
+        f' --title "{args.title}"' if args.title != ap.get_default("title") else "")
     text = f"{text}\nMade by `{command}` from `{args.root}/*/*/results.json`.\n"
     if args.results_md:
         write_section(args.results_md, args.section, text)
