@@ -6,12 +6,15 @@
 #   bash bench/gpu_experiment.sh NAME TASK TRAIN_LIMIT_S [train.py overrides...]
 # Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back), else from
 # docs/results/runs/NAME/run.tar.gz (committed when a session ends with the run unfinished). Brings back:
-#   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint)
+#   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint); over
+#                          15 MiB it comes back as NAME.tar.gz.part00, .part01, ... (the device returns
+#                          files of at most 16 MiB): `cat NAME.tar.gz.part* > .gpucarry/NAME.tar.gz`
 #   $OUT/NAME_eval.tar.gz  docs/results/<group>/<task>/{clean,randomized}/ (eval outputs), when evaluated
 #   $OUT/NAME.log (training); the evaluation logs are in NAME_eval.tar.gz (runs/NAME_eval_logs/)
 # Env: EPISODES (200), GROUP (main: docs/results/main; act / ablations/<name> for the others),
 #      STRATEGIES (all), CONFIG (configs/default.toml; an ablation's file), EVAL_ARGS (more eval.py
-#      flags), EVAL_BUDGET_S (seconds the evaluation needs; default 240), DEADLINE_S (540).
+#      flags), EVAL_BUDGET_S (seconds the evaluation needs; default 240), DEADLINE_S (540),
+#      LOG_DIR (where NAME.log goes; default $OUT).
 set -uo pipefail
 name=$1; task=$2; limit=$3; shift 3
 OUT=${OUT:-runs/gpu}
@@ -25,11 +28,23 @@ EVAL_ARGS=${EVAL_ARGS:-}
 mkdir -p "$OUT"
 t0=$(date +%s)
 . bench/gpu_env.sh
-log="$OUT/$name.log"
+LOG_DIR=${LOG_DIR:-$OUT}
+mkdir -p "$LOG_DIR"
+log="$LOG_DIR/$name.log"
+# the device returns files of at most 16 MiB: a larger archive travels in 15 MiB parts
+split_archive() {
+  local file=$1
+  if [ -f "$file" ] && [ "$(stat -c %s "$file")" -gt 15728640 ]; then
+    rm -f "$file".part*; split -b 15M -d "$file" "$file.part" && rm "$file"
+  fi
+}
 # resume from the carried archive only on a machine without the run (a warm one keeps runs/);
 # docs/results/runs/NAME/run.tar.gz is the committed resume point of a run a session left unfinished
 resume=()
 if [ ! -f "runs/$name/bcp_manifest.json" ]; then
+  if ls ".gpucarry/$name.tar.gz.part"* >/dev/null 2>&1; then
+    cat ".gpucarry/$name.tar.gz.part"* > ".gpucarry/$name.tar.gz"
+  fi
   for archive in ".gpucarry/$name.tar.gz" "docs/results/runs/$name/run.tar.gz"; do
     if [ -f "$archive" ]; then resume=(--resume-from "$archive"); break; fi
   done
@@ -37,6 +52,7 @@ fi
 python3 train.py --config "$CONFIG" --time-limit "$limit" --archive "$OUT/$name.tar.gz" "${resume[@]}" \
   out_dir="runs/$name" task="$task" "$@" 2>&1 | grep -v "Failed to import" | tr "\r" "\n" > "$log"
 tail -n 12 "$log"
+split_archive "$OUT/$name.tar.gz"
 if ! grep -q "^finished at step" "$log"; then
   echo "training not finished: carry $OUT/$name.tar.gz back as .gpucarry/$name.tar.gz and rerun"
   exit 0

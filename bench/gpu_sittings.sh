@@ -6,33 +6,38 @@
 # A per-run LIMIT overrides TRAIN_LIMIT_S (give the run that will finish a smaller one so its
 # evaluation fits). Env as bench/gpu_experiment.sh (STRATEGIES, GROUP, CONFIG, ...; shared by all).
 # Brings back, per run, what gpu_experiment.sh brings back (its summary is printed at the end),
-# and prints the GPU utilisation and memory (nvidia-smi every 15 s, runs/smi.txt).
+# with the training logs, the sittings' output and the GPU utilisation and memory (nvidia-smi
+# every 15 s) in one $OUT/sittings_logs.tar.gz: the device returns at most 8 files, so three
+# runs (two archive parts each) are the most one call can bring back.
 set -uo pipefail
 limit=$1; shift
 OUT=${OUT:-runs/gpu}
-export OUT
+LOG_DIR=runs/sittings_logs
+export OUT LOG_DIR
+mkdir -p "$LOG_DIR"
 mkdir -p "$OUT" runs
 . bench/gpu_env.sh               # install mujoco once, before the sittings start side by side
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the runs share the GPU's memory
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-(while sleep 15; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done) > runs/smi.txt 2>&1 &
+(while sleep 15; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader; done) > "$LOG_DIR/smi.txt" 2>&1 &
 smi=$!
 t0=$(date +%s)
 pids=(); names=()
 for spec in "$@"; do
   IFS=: read -r name task run_limit <<< "$spec"
-  bash bench/gpu_experiment.sh "$name" "$task" "${run_limit:-$limit}" > "runs/sit_$name.txt" 2>&1 &
+  bash bench/gpu_experiment.sh "$name" "$task" "${run_limit:-$limit}" > "$LOG_DIR/sit_$name.txt" 2>&1 &
   pids+=($!); names+=("$name")
 done
 for p in "${pids[@]}"; do wait "$p"; done
 kill "$smi" 2>/dev/null
 for name in "${names[@]}"; do
   echo "== $name"
-  grep -hE "it/s|s/step" "$OUT/$name.log" 2>/dev/null | tail -n 1 | tr -s ' ' | cut -c1-200
-  grep -vE "^(total|[-d]r)" "runs/sit_$name.txt" | tail -n 6
+  grep -hE "it/s|s/step" "$LOG_DIR/$name.log" 2>/dev/null | tail -n 1 | tr -s ' ' | cut -c1-200
+  grep -vE "^(total|[-d]r)" "$LOG_DIR/sit_$name.txt" | tail -n 6
 done
 echo "GPU utilisation (count of 15-s samples at each %), then the largest memory used:"
-cut -d, -f1 runs/smi.txt | sort | uniq -c | sort -rn | head -n 8 | tr '\n' ';'; echo
-cut -d, -f2 runs/smi.txt | sort -n | tail -n 1
+cut -d, -f1 "$LOG_DIR/smi.txt" | sort | uniq -c | sort -rn | head -n 8 | tr '\n' ';'; echo
+cut -d, -f2 "$LOG_DIR/smi.txt" | sort -n | tail -n 1
 echo "all sittings done after $(( $(date +%s) - t0 )) s"
+tar czf "$OUT/sittings_logs.tar.gz" "$LOG_DIR"
 ls -la "$OUT"
