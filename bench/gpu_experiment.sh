@@ -14,7 +14,8 @@
 # Env: EPISODES (200), GROUP (main: docs/results/main; act / ablations/<name> for the others),
 #      STRATEGIES (all), CONFIG (configs/default.toml; an ablation's file), EVAL_ARGS (more eval.py
 #      flags), EVAL_BUDGET_S (seconds the evaluation needs; default 240), DEADLINE_S (540),
-#      LOG_DIR (where NAME.log goes; default $OUT).
+#      LOG_DIR (where NAME.log goes; default $OUT), FRESH=1 (start a run over that has steps on
+#      record in docs/results/runs/NAME but no archive here).
 set -uo pipefail
 name=$1; task=$2; limit=$3; shift 3
 OUT=${OUT:-runs/gpu}
@@ -48,6 +49,14 @@ if [ ! -f "runs/$name/bcp_manifest.json" ]; then
   for archive in ".gpucarry/$name.tar.gz" "docs/results/runs/$name/run.tar.gz"; do
     if [ -f "$archive" ]; then resume=(--resume-from "$archive"); break; fi
   done
+  # a run with steps on record but no archive here was not carried (bench/device_tree.sh moves the
+  # committed archives out): starting it over would bring back step 1 in place of its progress
+  if [ ${#resume[@]} -eq 0 ] && [ -f "docs/results/runs/$name/metrics.jsonl" ] && [ "${FRESH:-0}" != 1 ]; then
+    echo "$name has $(wc -l < "docs/results/runs/$name/metrics.jsonl") steps on record in docs/results/runs/$name" \
+      "but neither .gpucarry/$name.tar.gz nor its run.tar.gz came along: carry .gpucarry/$name.tar.gz" \
+      "(bash bench/device_tree.sh out $name), or FRESH=1 to start it over"
+    exit 1
+  fi
 fi
 python3 train.py --config "$CONFIG" --time-limit "$limit" --archive "$OUT/$name.tar.gz" "${resume[@]}" \
   out_dir="runs/$name" task="$task" "$@" 2>&1 | grep -v "Failed to import" | tr "\r" "\n" > "$log"

@@ -73,11 +73,13 @@ def summary(rows: list[dict]) -> dict:
 
 
 def episodes_per_step(manifest: dict) -> str:
-    """Training episodes per step (envs x rollout epochs; the paper's scale is 1024), "?" if unknown:
-    the table shows it because runs at a smaller scale (a CPU's) are not the paper's runs."""
+    """Training episodes per step (the paper's scale is 1024), "?" if unknown: the table shows it
+    because runs at a smaller scale (a CPU's) are not the paper's runs. The manifest's `num_envs`
+    is the whole step's env batch, rollout epochs x instances x G (bcp_jax.trainer), so it is
+    not multiplied by the epochs again."""
     if "num_envs" not in manifest:
         return "?"
-    return str(int(manifest["num_envs"]) * int(manifest.get("rollout_epochs", 1)))
+    return str(int(manifest["num_envs"]))
 
 
 def plot(name: str, rows: list[dict], manifest: dict, path: str) -> None:

@@ -168,8 +168,8 @@ def test_curves_from_a_run_dir_and_an_archive(tmp_path):
     assert summary["run_b"]["steps"] == 30 and summary["run_b"]["window"] == 20
     assert summary["run_a"]["success_rate"] == pytest.approx(np.mean(np.arange(11, 31) / 30))
     assert (keep / "run_b" / "metrics.jsonl").exists() and (keep / "run_a" / "bcp_manifest.json").exists()
-    # the scale (envs x rollout epochs) is a column: a smaller run is not the paper's
-    assert "| run_a | hang_ring | flow | 256 | 30 |" in report.read_section(str(md), "training_curves")
+    # the scale (the step's env batch, rollout epochs included) is a column: a smaller run is not the paper's
+    assert "| run_a | hang_ring | flow | 128 | 30 |" in report.read_section(str(md), "training_curves")
     np.testing.assert_allclose(curves.smooth(np.array([1.0, 3.0, 5.0]), window=2), [1.0, 2.0, 4.0])
     assert curves.main([str(tmp_path / "nothing"), "--out", str(out)]) == 1
 

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Keeps what travels to the device under its 64 MiB a call. The committed run archives
+# (docs/results/runs/*/run.tar.gz, the resume points of unfinished runs, 18 MB each) are tracked
+# files, so they would all travel: `out` moves them to ../bcp_stash/ and copies the runs named
+# into .gpucarry/ (where bench/gpu_experiment.sh looks first); `in` moves them back.
+#   bash bench/device_tree.sh out [NAME ...]   before the device calls; prints what would travel
+#   bash bench/device_tree.sh in               after them, before any commit (else git sees them deleted)
+# Out, a call holds the tree (about 18 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
+# one archive on a fresh machine; on a warm one (/tmp/site there) two archives and no .gpusite.
+set -euo pipefail
+cd "$(git rev-parse --show-toplevel)"
+stash=../bcp_stash
+case "${1:-}" in
+  out)
+    shift
+    mkdir -p "$stash" .gpucarry
+    for name in "$@"; do
+      archive=docs/results/runs/$name/run.tar.gz
+      [ -f "$archive" ] || { echo "no $archive to carry" >&2; exit 1; }
+      cp "$archive" ".gpucarry/$name.tar.gz"
+    done
+    for archive in docs/results/runs/*/run.tar.gz; do
+      [ -f "$archive" ] || continue
+      name=$(basename "$(dirname "$archive")")
+      mv "$archive" "$stash/$name.run.tar.gz"
+    done
+    echo "tree that travels (tracked and untracked, not ignored): $(git ls-files -co --exclude-standard -z | du -cb --files0-from=- 2>/dev/null | tail -n 1 | cut -f1) bytes"
+    for dir in .gpusite .whl .gpucarry; do
+      [ -d "$dir" ] && echo "  $dir (if carried): $(du -sb "$dir" | cut -f1) bytes"
+    done
+    echo "the limit is 67108864 bytes a call; run 'bash bench/device_tree.sh in' after the calls"
+    ;;
+  in)
+    for file in "$stash"/*.run.tar.gz; do
+      [ -f "$file" ] || continue
+      name=$(basename "$file" .run.tar.gz)
+      mkdir -p "docs/results/runs/$name"
+      mv "$file" "docs/results/runs/$name/run.tar.gz"
+    done
+    git status --short docs/results/runs
+    ;;
+  *)
+    echo "usage: bash bench/device_tree.sh out [NAME ...] | in" >&2; exit 2 ;;
+esac
