@@ -172,6 +172,17 @@ class LoadedHead(NamedTuple):
     manifest: dict
 
 
+def _restore_here() -> ocp.args.StandardRestore:
+    """Restore arguments that put every array on this process's first device. Without a target
+    tree orbax restores onto the shardings saved in the checkpoint, and a run trained on a GPU
+    then fails on a CPU ("Topology mismatch"): evaluating a GPU run on a laptop is a normal use."""
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    try:
+        return ocp.args.StandardRestore(fallback_sharding=here)
+    except TypeError:  # an orbax without `fallback_sharding`: the saved shardings it is
+        return ocp.args.StandardRestore()
+
+
 def load_head(run_dir: str, log=print) -> LoadedHead:
     """Restores the head parameters of a `train.py` run (its newest readable checkpoint) with the
     run's config and base-policy spec; no optimizer state is built."""
@@ -185,7 +196,7 @@ def load_head(run_dir: str, log=print) -> LoadedHead:
         raise RunError(f"{run_dir}/checkpoints holds no checkpoint")
     for step in steps:
         try:
-            tree = checkpoints.restore(step, args=ocp.args.StandardRestore())  # the saved structure
+            tree = checkpoints.restore(step, args=_restore_here())  # the saved structure
             params = tree["params"]
             break
         except Exception as error:

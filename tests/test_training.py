@@ -225,6 +225,35 @@ def test_data_parallel_equals_one_device():
     assert "EQUAL" in done.stdout, done.stdout + done.stderr[-3000:]
 
 
+def test_a_head_saved_on_another_topology_loads_here(tmp_path):
+    """A run trained on a GPU is evaluated on a CPU: its checkpoint records shardings of devices
+    this process does not have (here: device 1 of 2 CPU devices, read by a one-device process),
+    and load_head must put the parameters on this process's device instead of failing."""
+    run_dir = tmp_path / "run"
+    script = textwrap.dedent(f"""
+        import os
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import jax, numpy as np, orbax.checkpoint as ocp, bcp_jax
+        from bcp_jax import checkpoint
+        other = jax.devices()[1]
+        params = {{"w": jax.device_put(np.arange(6, dtype=np.float32).reshape(2, 3), other)}}
+        checkpoint.write_manifest({str(run_dir)!r}, bcp_jax.BCPConfig())
+        manager = checkpoint.manager({str(run_dir)!r})
+        manager.save(4, args=ocp.args.StandardSave({{"params": params}}))
+        manager.wait_until_finished()
+        print("SAVED")
+    """)
+    os.makedirs(run_dir)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert "SAVED" in done.stdout, done.stdout + done.stderr[-3000:]
+    assert len(jax.devices()) == 1
+    notes = []
+    head = checkpoint.load_head(str(run_dir), log=notes.append)
+    assert head.step == 4 and notes == []  # read, not skipped as damaged
+    np.testing.assert_array_equal(np.asarray(head.params["w"]), np.arange(6, dtype=np.float32).reshape(2, 3))
+    assert head.params["w"].devices() == {jax.devices()[0]}
+
+
 # ----------------------------------------------------------------------------- runs that survive their machine
 
 RUNNER = textwrap.dedent("""
