@@ -173,7 +173,8 @@ def targets(summary: dict) -> list[dict]:
     clean = summary.get("clean")
     if clean and "bcp" in clean["strategies"] and "fixed-50" in clean["strategies"]:
         per = clean["per_task"]
-        tasks = list(per)
+        # a task whose evaluation stopped before bcp (or fixed-50) ran decides nothing yet
+        tasks = [t for t in per if "bcp" in per[t] and "fixed-50" in per[t]]
         at_least = [t for t in tasks if per[t]["bcp"]["success_rate"] >= per[t]["fixed-50"]["success_rate"]]
         out.append({"target": "clean: BCP's success >= fixed-50's on at least 5 of 6 tasks",
                     "value": f"{len(at_least)} of {len(tasks)} ({', '.join(at_least) or 'none'})",
@@ -197,9 +198,12 @@ def targets(summary: dict) -> list[dict]:
                     absent.append(h)
                     continue
                 (beaten if b["success_rate"] > avg[h]["success_rate"] else lost).append(h)
-            value = f"above {', '.join(beaten) or 'none'}; not above {', '.join(lost) or 'none'}"
+            parts = [f"above {', '.join(beaten) or 'none'}"]
+            if lost:
+                parts.append(f"not above {', '.join(lost)}")
             if absent:
-                value += f"; no average for {', '.join(absent)}"
+                parts.append(f"no average for {', '.join(absent)}")
+            value = "; ".join(parts)
             out.append({"target": "clean: BCP's mean success above every heuristic's (random, action trigger, uncertainty, AAC)",
                         "value": value, "met": False if lost else (None if absent else True)})
     rand = summary.get("randomized")

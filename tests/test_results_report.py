@@ -119,6 +119,11 @@ def test_an_unfinished_evaluation_is_loaded_with_a_warning(tmp_path, capsys):
     assert loaded["clean"]["b"]["complete"] is False and list(loaded["clean"]["b"]["rows"]) == ["fixed-50", "random"]
     assert loaded["clean"]["a"]["complete"] is True  # files without the key: finished
     assert "b/clean/results.json is an unfinished evaluation (strategies so far: fixed-50, random)" in capsys.readouterr().err
+    # the report still builds: task b, without a bcp row yet, decides no target
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--results-md", md]) == 0
+    body = report.read_section(md, "main_result")
+    assert "| clean: BCP's success >= fixed-50's on at least 5 of 6 tasks | 1 of 1 (a) |" in body
 
 
 def test_main_result_writes_section_figures_and_summary(tmp_path):
