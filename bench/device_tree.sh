@@ -16,7 +16,8 @@ case "${1:-}" in
     mkdir -p "$stash" .gpucarry
     for name in "$@"; do
       archive=docs/results/runs/$name/run.tar.gz
-      [ -f "$archive" ] || { echo "no $archive to carry" >&2; exit 1; }
+      [ -f "$archive" ] || archive=$stash/$name.run.tar.gz  # moved out by an earlier `out`
+      [ -f "$archive" ] || { echo "no docs/results/runs/$name/run.tar.gz (nor $archive) to carry" >&2; exit 1; }
       cp "$archive" ".gpucarry/$name.tar.gz"
     done
     for archive in docs/results/runs/*/run.tar.gz; do
