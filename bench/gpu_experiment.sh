@@ -63,7 +63,7 @@ python3 train.py --config "$CONFIG" --time-limit "$limit" --archive "$OUT/$name.
 tail -n 12 "$log"
 split_archive "$OUT/$name.tar.gz"
 if ! grep -q "^finished at step" "$log"; then
-  echo "training not finished: carry $OUT/$name.tar.gz back as .gpucarry/$name.tar.gz and rerun"
+  echo "training not finished: carry $OUT/$name.tar.gz (or its .part* joined) back as .gpucarry/$name.tar.gz and rerun"
   exit 0
 fi
 left=$(( DEADLINE_S - ($(date +%s) - t0) ))

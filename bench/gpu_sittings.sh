@@ -7,8 +7,9 @@
 # evaluation fits). Env as bench/gpu_experiment.sh (STRATEGIES, GROUP, CONFIG, ...; shared by all).
 # Brings back, per run, what gpu_experiment.sh brings back (its summary is printed at the end),
 # with the training logs, the sittings' output and the GPU utilisation and memory (nvidia-smi
-# every 15 s) in one $OUT/sittings_logs.tar.gz: the device returns at most 8 files, so three
-# runs (two archive parts each) are the most one call can bring back.
+# every 15 s) in one $OUT/sittings_logs.tar.gz and the evaluations in one $OUT/evals.tar: the
+# device returns at most 8 files, so three runs (two archive parts each) are the most one call
+# can bring back.
 set -uo pipefail
 limit=$1; shift
 OUT=${OUT:-runs/gpu}
@@ -40,4 +41,10 @@ cut -d, -f1 "$LOG_DIR/smi.txt" | sort | uniq -c | sort -rn | head -n 8 | tr '\n'
 cut -d, -f2 "$LOG_DIR/smi.txt" | sort -n | tail -n 1
 echo "all sittings done after $(( $(date +%s) - t0 )) s"
 tar czf "$OUT/sittings_logs.tar.gz" "$LOG_DIR"
+# one file for all evaluations (8 files come back: three runs' archive parts, the logs, this)
+evals=$(ls "$OUT"/*_eval.tar.gz 2>/dev/null)
+if [ -n "$evals" ]; then
+  tar cf "$OUT/evals.tar" -C "$OUT" $(for f in $evals; do basename "$f"; done) && rm $evals
+  echo "evaluations: $OUT/evals.tar (tar xf it, then tar xzf each NAME_eval.tar.gz in it)"
+fi
 ls -la "$OUT"
