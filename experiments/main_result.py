@@ -98,11 +98,15 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
                 raise ValueError(f"{baselines_root}/{task}/{setting} was evaluated on base {other['base']} (sha256 "
                                  f"{str(other['base_sha256'])[:12]}), {root}/{task}/{setting} on {entry['base']} "
                                  f"({str(entry['base_sha256'])[:12]}): not the same base policy")
+            # another batch size runs the same instances through other compiled shapes (another
+            # floating-point order in the contact solver): said next to the table, not refused
+            batch = other["config"].get("batch_size")
+            other_batch = {"batch_size": batch} if batch != entry["config"].get("batch_size") else {}
             for name, row in other["rows"].items():
                 if name not in entry["rows"]:
                     entry["rows"][name] = {**rescale_runtime(row, other["inference_seconds"], entry["inference_seconds"]),
                                            "source": f"{baselines_root}/{task}/{setting}",
-                                           "device_kind": other["device_kind"]}
+                                           "device_kind": other["device_kind"], **other_batch}
     return results
 
 
@@ -286,6 +290,12 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
                 lines[-1] += (f" Some were evaluated on another device ({', '.join(rescaled)} per call there): their "
                               f"measured-t_infer runtime is recomputed at the t_infer above from their calls and "
                               f"steps (the estimate is linear in t_infer); success, calls and steps are as measured.")
+            batches = sorted({f"`{r['source']}` at {r['batch_size']}" for t in s["tasks"]
+                              for r in s["per_task"][t].values() if "batch_size" in r})
+            if batches:
+                lines[-1] += (f" Some ran with another batch size than the BCP evaluation ({', '.join(batches)} "
+                              f"episodes per batch): the same instances through other compiled shapes, whose "
+                              f"floating-point order a contact-rich rollout amplifies (experiments/README.md).")
         lines += ["", f"Averages over tasks (low-success: fixed-50 below {LOW_SUCCESS:.0%} in this setting: "
                   f"{', '.join(s['low_success_tasks']) or 'none'}):", "", HEADER.format(first="tasks")]
         for label, key in (("all", "average"), ("low-success", "average_low_success")):
@@ -431,16 +441,17 @@ def plot_horizons(summary: dict, root: str) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="docs/results/main", help="<root>/<task>/<setting>/results.json")
-    ap.add_argument("--baselines-root", default="",
-                    help="rows of the head-independent strategies from a separate evaluation (bench/gpu_baselines.sh)")
+    ap.add_argument("--baselines-root", action="append", default=[],
+                    help="rows of the head-independent strategies from a separate evaluation (bench/gpu_baselines.sh); "
+                         "repeatable: a strategy's row comes from the first root that has it")
     ap.add_argument("--title", default="Main result: BCP on the shipped flow base (paper Tables 2, 9; Fig. 4)")
     ap.add_argument("--section", default="main_result", help="section name in --results-md")
     ap.add_argument("--results-md", default="", help="write the section into this file (e.g. docs/RESULTS.md)")
     args = ap.parse_args(argv)
     try:
         results = load_results(args.root)
-        if args.baselines_root:
-            results = merge_baselines(results, load_results(args.baselines_root), args.root, args.baselines_root)
+        for baselines_root in args.baselines_root:
+            results = merge_baselines(results, load_results(baselines_root), args.root, baselines_root)
     except (FileNotFoundError, ValueError) as error:
         print(f"main_result.py: {error}", file=sys.stderr)
         return 1
@@ -450,7 +461,7 @@ def main(argv=None) -> int:
     write_json(os.path.join(args.root, "summary.json"), summary)
     text = render(summary, args.title, args.root, os.path.dirname(args.results_md) if args.results_md else "docs")
     command = f"python experiments/main_result.py --root {args.root}" + (
-        f" --baselines-root {args.baselines_root}" if args.baselines_root else "") + (
+        "".join(f" --baselines-root {r}" for r in args.baselines_root)) + (
         f" --section {args.section} --results-md {args.results_md}" if args.results_md else "") + (
         f' --title "{args.title}"' if args.title != ap.get_default("title") else "")
     text = f"{text}\nMade by `{command}` from `{args.root}/*/*/results.json`.\n"

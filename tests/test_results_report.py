@@ -44,7 +44,7 @@ def _row(name, kind, successes, calls, steps=180.0, horizon=40.0, t_infer=0.01):
                                  "counts": [[0, 1, 0, 0, 3], [0, 0, 2, 0, 0]], "mean_horizon": [42.0, 20.0]}}
 
 
-def _write(root, task, setting, rows, seed=1000, t_infer=0.01):
+def _write(root, task, setting, rows, seed=1000, t_infer=0.01, batch_size=None):
     from bcp_jax.stats import mcnemar as exact
 
     by = {r["strategy"]: r for r in rows}
@@ -52,7 +52,7 @@ def _write(root, task, setting, rows, seed=1000, t_infer=0.01):
                **exact(np.asarray(r["successes"], np.float32), np.asarray(by["fixed-50"]["successes"], np.float32))}
               for r in rows if r["kind"] == "bcp"]
     results = {"command": "compare", "base": "flow", "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
-                                                                  "seed": seed},
+                                                                  "seed": seed, "batch_size": batch_size},
                "tasks": {task: {"inference_seconds": t_infer, "episode_length": 50, "critical_stages": [[10, 15], [30, 40]],
                                 "rows": rows, "paired": paired}}}
     d = os.path.join(root, task, setting)
@@ -246,3 +246,32 @@ def test_merged_baseline_runtimes_use_the_bcp_evaluations_t_infer(tmp_path):
     md = str(tmp_path / "RESULTS.md")
     assert main_result.main(["--root", root, "--baselines-root", baselines, "--results-md", md]) == 0
     assert "recomputed at the t_infer above" in report.read_section(md, "main_result")
+
+
+def test_merged_baselines_of_another_batch_size_are_named_next_to_the_table(tmp_path):
+    """Another batch size runs the same instances through other compiled shapes: merged, and said."""
+    root, baselines = str(tmp_path / "main"), str(tmp_path / "baselines")
+    fixed = np.arange(20) % 2
+    _write(root, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0), _row("bcp (step 300)", "bcp", fixed, 4.1)],
+           batch_size=200)
+    _write(baselines, "a", "clean", [_row("fixed-50", "fixed", fixed, 4.0), _row("random", "random", fixed, 6.0)],
+           batch_size=50)
+    rows = main_result.merge_baselines(main_result.load_results(root), main_result.load_results(baselines),
+                                       root, baselines)["clean"]["a"]["rows"]
+    assert rows["random"]["batch_size"] == 50 and "batch_size" not in rows["fixed-50"]
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--baselines-root", baselines, "--results-md", md]) == 0
+    assert f"`{baselines}/a/clean` at 50 episodes per batch" in report.read_section(md, "main_result")
+    # the same batch size: nothing to say
+    same = str(tmp_path / "same")
+    _write(same, "a", "clean", [_row("random", "random", fixed, 6.0)], batch_size=200)
+    assert main_result.main(["--root", root, "--baselines-root", same, "--results-md", md]) == 0
+    assert "another batch size" not in report.read_section(md, "main_result")
+    # several roots: a strategy's row comes from the first that has it (random from `same`, uncertainty from the other)
+    _write(str(tmp_path / "sampling"), "a", "clean", [_row("random", "random", fixed, 9.0),
+                                                     _row("uncertainty", "uncertainty", fixed, 7.0)], batch_size=200)
+    assert main_result.main(["--root", root, "--baselines-root", same, "--baselines-root", str(tmp_path / "sampling"),
+                             "--results-md", md]) == 0
+    body = report.read_section(md, "main_result")
+    assert "| a | random | 50.0 [" in body and "| 6.00 |" in body and "| a | uncertainty |" in body
+    assert f"--baselines-root {same} --baselines-root {tmp_path / 'sampling'}" in body
