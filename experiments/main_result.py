@@ -101,7 +101,8 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
             # another batch size runs the same instances through other compiled shapes (another
             # floating-point order in the contact solver): said next to the table, not refused
             batch = other["config"].get("batch_size")
-            other_batch = {"batch_size": batch} if batch != entry["config"].get("batch_size") else {}
+            mine = entry["config"].get("batch_size")
+            other_batch = {"batch_size": batch} if None not in (batch, mine) and batch != mine else {}
             for name, row in other["rows"].items():
                 if name not in entry["rows"]:
                     entry["rows"][name] = {**rescale_runtime(row, other["inference_seconds"], entry["inference_seconds"]),
