@@ -100,9 +100,9 @@ def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: s
                                  f"({str(entry['base_sha256'])[:12]}): not the same base policy")
             # another batch size runs the same instances through other compiled shapes (another
             # floating-point order in the contact solver): said next to the table, not refused
-            batch = other["config"].get("batch_size")
-            mine = entry["config"].get("batch_size")
-            other_batch = {"batch_size": batch} if None not in (batch, mine) and batch != mine else {}
+            their_batch, our_batch = other["config"].get("batch_size"), entry["config"].get("batch_size")
+            other_batch = ({"batch_size": their_batch}
+                           if None not in (their_batch, our_batch) and their_batch != our_batch else {})
             for name, row in other["rows"].items():
                 if name not in entry["rows"]:
                     entry["rows"][name] = {**rescale_runtime(row, other["inference_seconds"], entry["inference_seconds"]),
