@@ -26,7 +26,10 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax.base.export import read_policy_manifest  # noqa: E402
+from bcp_jax.base.protocol import DETERMINISTIC_KINDS  # noqa: E402
 from bcp_jax.evaluation import estimated_runtime  # noqa: E402
+from bcp_jax.strategies import SAMPLING_STRATEGIES  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E402
 
@@ -172,6 +175,15 @@ def count_target(hits: int, evaluated: int, needed: int) -> bool | None:
     return None
 
 
+def deterministic_bases(bases: list[str]) -> bool:
+    """Whether every base named is of a deterministic kind (ACT), on which the sampling
+    heuristics (uncertainty, AAC) have nothing to measure; False when a manifest is unreadable."""
+    try:
+        return bool(bases) and all(read_policy_manifest(b)["spec"]["kind"] in DETERMINISTIC_KINDS for b in bases)
+    except (OSError, KeyError, ValueError):
+        return False
+
+
 def targets(summary: dict) -> list[dict]:
     """The issue's targets (the paper's directions), each with the numbers that decide it."""
     out = []
@@ -198,7 +210,12 @@ def targets(summary: dict) -> list[dict]:
                         "value": f"{b['runtime_paper_s']:.1f} s vs {f['runtime_paper_s']:.1f} s",
                         "met": b["runtime_paper_s"] <= f["runtime_paper_s"]})
             beaten, lost, absent = [], [], []
+            # on a deterministic base the sampling heuristics do not apply (eval.py marks them n/a):
+            # the target is decided by the others rather than left open for want of them
+            inapplicable = [h for h in HEURISTICS if h in SAMPLING_STRATEGIES] if deterministic_bases(clean["bases"]) else []
             for h in HEURISTICS:
+                if h in inapplicable:
+                    continue
                 if avg.get(h) is None:  # not run, or n/a on some task (a deterministic base)
                     absent.append(h)
                     continue
@@ -208,6 +225,8 @@ def targets(summary: dict) -> list[dict]:
                 parts.append(f"not above {', '.join(lost)}")
             if absent:
                 parts.append(f"no average for {', '.join(absent)}")
+            if inapplicable:
+                parts.append(f"{', '.join(inapplicable)} n/a (deterministic base)")
             value = "; ".join(parts)
             out.append({"target": "clean: BCP's mean success above every heuristic's (random, action trigger, uncertainty, AAC)",
                         "value": value, "met": False if lost else (None if absent else True)})

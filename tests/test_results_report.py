@@ -44,14 +44,14 @@ def _row(name, kind, successes, calls, steps=180.0, horizon=40.0, t_infer=0.01):
                                  "counts": [[0, 1, 0, 0, 3], [0, 0, 2, 0, 0]], "mean_horizon": [42.0, 20.0]}}
 
 
-def _write(root, task, setting, rows, seed=1000, t_infer=0.01, batch_size=None):
+def _write(root, task, setting, rows, seed=1000, t_infer=0.01, batch_size=None, base="flow"):
     from bcp_jax.stats import mcnemar as exact
 
     by = {r["strategy"]: r for r in rows}
     paired = [{"a": r["strategy"], "b": "fixed-50", "n": len(r["successes"]),
                **exact(np.asarray(r["successes"], np.float32), np.asarray(by["fixed-50"]["successes"], np.float32))}
               for r in rows if r["kind"] == "bcp"]
-    results = {"command": "compare", "base": "flow", "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
+    results = {"command": "compare", "base": base, "config": {"setting": setting, "episodes": len(rows[0]["successes"]),
                                                                   "seed": seed, "batch_size": batch_size},
                "tasks": {task: {"inference_seconds": t_infer, "episode_length": 50, "critical_stages": [[10, 15], [30, 40]],
                                 "rows": rows, "paired": paired}}}
@@ -103,6 +103,24 @@ def test_main_result_tables_averages_tests_and_targets(tmp_path):
     assert met["clean: BCP's calls per episode at most 1.3x fixed-50's (mean over tasks)"] is True
     assert met["randomized (never trained on): BCP's mean success not below fixed-50's"] is True  # equal
     assert clean["paired"]["a"]["p_value"] < 0.05 and clean["paired"]["a"]["difference"] > 0.05
+
+
+def test_sampling_heuristics_do_not_leave_the_heuristics_target_open_on_the_act_base(tmp_path):
+    # ACT ignores its key: uncertainty and AAC are n/a there, so the target is decided by the others
+    rng = np.random.default_rng(1)
+    fixed = (rng.random(40) < 0.2).astype(int)
+    bcp = np.maximum(fixed, rng.random(40) < 0.7).astype(int)
+    rows = [_row("fixed-50", "fixed", fixed, 4.0), _row("random", "random", fixed, 6.0),
+            _row("action_trigger", "action_trigger", fixed, 5.0), _row("bcp (step 134)", "bcp", bcp, 4.5)]
+    for base in ("act", "flow"):
+        root = str(tmp_path / base)
+        _write(root, "a", "clean", rows, base=base)
+        target = [t for t in main_result.summarize(main_result.load_results(root))["targets"]
+                  if t["target"].startswith("clean: BCP's mean success above every heuristic")][0]
+        if base == "act":
+            assert target["met"] is True and "uncertainty, aac n/a (deterministic base)" in target["value"]
+        else:  # on a sampling base they are simply missing: undecided
+            assert target["met"] is None and "no average for uncertainty, aac" in target["value"]
 
 
 def test_an_unfinished_evaluation_is_loaded_with_a_warning(tmp_path, capsys):
