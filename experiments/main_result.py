@@ -27,9 +27,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.base.export import read_policy_manifest  # noqa: E402
-from bcp_jax.base.protocol import DETERMINISTIC_KINDS  # noqa: E402
+from bcp_jax.base.protocol import PolicySpec, is_stochastic  # noqa: E402
 from bcp_jax.evaluation import estimated_runtime  # noqa: E402
-from bcp_jax.strategies import SAMPLING_STRATEGIES  # noqa: E402
+from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E402
 
@@ -176,11 +176,13 @@ def count_target(hits: int, evaluated: int, needed: int) -> bool | None:
 
 
 def deterministic_bases(bases: list[str]) -> bool:
-    """Whether every base named is of a deterministic kind (ACT), on which the sampling
-    heuristics (uncertainty, AAC) have nothing to measure; False when a manifest is unreadable."""
+    """Whether no base named samples (ACT), by the rule eval.py applies (`is_stochastic`): the
+    sampling heuristics (uncertainty, AAC) have nothing to measure there. False when a manifest
+    is unreadable (the heuristics then count as missing, as before)."""
     try:
-        return bool(bases) and all(read_policy_manifest(b)["spec"]["kind"] in DETERMINISTIC_KINDS for b in bases)
-    except (OSError, KeyError, ValueError):
+        return bool(bases) and not any(is_stochastic(PolicySpec.from_dict(read_policy_manifest(b)["spec"]))
+                                       for b in bases)
+    except (OSError, KeyError, TypeError, ValueError):
         return False
 
 
@@ -212,7 +214,7 @@ def targets(summary: dict) -> list[dict]:
             beaten, lost, absent = [], [], []
             # on a deterministic base the sampling heuristics do not apply (eval.py marks them n/a):
             # the target is decided by the others rather than left open for want of them
-            inapplicable = [h for h in HEURISTICS if h in SAMPLING_STRATEGIES] if deterministic_bases(clean["bases"]) else []
+            inapplicable = [h for h in HEURISTICS if needs_stochastic_base(h)] if deterministic_bases(clean["bases"]) else []
             for h in HEURISTICS:
                 if h in inapplicable:
                     continue
