@@ -6,14 +6,26 @@ temperature 1.0, constant learning rate) is the main result's hang_ring run
 (`docs/results/main/hang_ring/<setting>/`); every other row is `docs/results/ablations/<name>/
 hang_ring/<setting>/` from `CONFIG=configs/ablations/<name>.toml GROUP=ablations/<name>
 bash bench/gpu_experiment.sh abl_<name> hang_ring ...`. Rows whose results are missing are listed
-as not run. Writes the section `ablations` of --results-md and `<root>/ablations.json`.
+as not run. Writes the section `ablations` (or --section) of --results-md and
+`<ablation-root>/ablations_<setting>.json`.
+
+Every row is compared with the default row, so all must come from heads trained at the same
+scale (episodes per step, rollout epochs, train steps) on the same base, and be evaluated on the
+same held-out instances (eval seed, episodes): rows that are not refuse the table, naming the
+differences. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
+heads on ACT (experiments/README.md):
 
     python experiments/ablations.py --results-md docs/RESULTS.md
+    python experiments/ablations.py --main-root docs/results/cpu_scale_act \
+      --ablation-root docs/results/ablations_cpu_act --section ablations_cpu_act \
+      --title "Table 5 at CPU scale on ACT" --results-md docs/RESULTS.md
 """
 from __future__ import annotations
 
 import argparse
 import os
+import re
+import shlex
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -37,6 +49,11 @@ ROWS = (
     ("Table 8: learning-rate schedule", "lr", "constant (default)", DEFAULT),
     ("Table 8: learning-rate schedule", "lr", "cosine", "cosine_lr"),
 )
+# what must match between a row and the default row for the comparison to mean anything: the
+# evaluation's instances, and the training scale (no ablation changes these)
+SAME_INSTANCES = ("seed", "episodes")
+SAME_SCALE = (("grpo", "instances_per_step"), ("grpo", "group_size"), ("grpo", "rollout_epochs"),
+              ("optim", "train_steps"), ("base_policy",), ("task",))
 
 
 def results_root(name: str | None, main_root: str, ablation_root: str) -> str:
@@ -52,8 +69,33 @@ def load_row(results: dict, task: str, setting: str, root: str) -> dict | None:
         return None
     if "bcp" not in entry["rows"]:
         raise ValueError(f"{root}/{task}/{setting}/results.json: no bcp row (evaluate with --strategies fixed-50,bcp)")
+    step = re.search(r"step (\d+)", entry["rows"]["bcp"].get("strategy", ""))
     return {"bcp": entry["rows"]["bcp"], "fixed-50": entry["rows"].get("fixed-50"), "paired": paired_of(entry),
-            "episodes": entry["config"]["episodes"], "run": entry["config"].get("bcp_run")}
+            "episodes": entry["config"]["episodes"], "seed": entry["config"].get("seed"),
+            "run": entry["config"].get("bcp_run"), "base": entry.get("base"),
+            "run_config": entry.get("bcp_run_config"), "step": int(step.group(1)) if step else None}
+
+
+def _config_value(config: dict | None, path: tuple[str, ...]):
+    for key in path:
+        if not isinstance(config, dict) or key not in config:
+            return None
+        config = config[key]
+    return config
+
+
+def mismatches(rows: dict[str, dict]) -> list[str]:
+    """What differs between the evaluated rows ({label: load_row(...)}) that makes them not
+    comparable: the base, the held-out instances, the heads' training scale. Values a results.json
+    does not record (older files) are not compared."""
+    problems = []
+    fields = [("base", lambda r: r["base"])] + [(f"eval {k}", lambda r, k=k: r[k]) for k in SAME_INSTANCES] + [
+        (".".join(path), lambda r, path=path: _config_value(r["run_config"], path)) for path in SAME_SCALE]
+    for name, value in fields:
+        seen = {label: value(r) for label, r in rows.items() if value(r) not in (None, "")}
+        if len(set(map(repr, seen.values()))) > 1:
+            problems.append(f"{name} differs: " + ", ".join(f"{label!r}: {v!r}" for label, v in seen.items()))
+    return problems
 
 
 def load_root(root: str) -> dict:
@@ -71,11 +113,15 @@ def main(argv=None) -> int:
     ap.add_argument("--main-root", default="docs/results/main")
     ap.add_argument("--ablation-root", default="docs/results/ablations")
     ap.add_argument("--results-md", default="")
+    ap.add_argument("--section", default="ablations", help="the section of --results-md to write")
+    ap.add_argument("--title", default="", help="the section's heading (default: Ablations on TASK ...)")
     args = ap.parse_args(argv)
-    out, lines, table = [], [f"### Ablations on {args.task} ({args.setting}; paper Tables 5, 7, 8)", ""], None
-    header = ("| row | trainable params | SR % [95% CI] | fixed-50 SR % (same instances) | McNemar p vs fixed-50 "
-              "| calls | exec. steps | mean E | runtime s (938.10 ms) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    missing, loaded = [], {}
+    heading = args.title or f"Ablations on {args.task} ({args.setting}; paper Tables 5, 7, 8)"
+    out, lines, table = [], [f"### {heading}", ""], None
+    header = ("| row | trainable params | steps trained | SR % [95% CI] | fixed-50 SR % (same instances) "
+              "| McNemar p vs fixed-50 | calls | exec. steps | mean E | runtime s (938.10 ms) |\n"
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    missing, loaded, evaluated = [], {}, {}
     for title, group, label, name in ROWS:
         root = results_root(name, args.main_root, args.ablation_root)
         path = os.path.join(root, args.task, args.setting, "results.json")
@@ -90,25 +136,38 @@ def main(argv=None) -> int:
             lines += (["", f"**{title}**", "", header] if table else [f"**{title}**", "", header])
             table = title
         if r is None:
-            lines.append(f"| {label} | not run | | | | | | | |")
+            lines.append(f"| {label} | not run | | | | | | | | |")
             missing.append(label)
             out.append({"table": title, "group": group, "row": label, "ablation": name, "run": None})
             continue
+        evaluated[label] = r
         b, f, p = r["bcp"], r["fixed-50"], r["paired"]
         params = b.get("trainable_params")
         fixed = "" if f is None else f"{100 * f['success_rate']:.1f}"
         p_value = "" if p is None else f"{p['p_value']:.3g}"
-        lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {sr_ci(b)} | {fixed} | {p_value} | "
+        lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {r['step'] or '?'} | {sr_ci(b)} | "
+                     f"{fixed} | {p_value} | "
                      f"{b['calls']:.2f} | {b['executed_steps']:.1f} | {b['mean_horizon']:.1f} | {b['runtime_paper_s']:.1f} |")
         out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path, **r})
+    problems = mismatches(evaluated)
+    if problems:
+        print("ablations.py: these rows are not comparable with each other:\n  " + "\n  ".join(problems), file=sys.stderr)
+        return 1
+    # the command that rewrites this section: the flags that differ from their defaults
+    command = f"python experiments/ablations.py --task {args.task} --setting {args.setting}" + "".join(
+        f" {flag} {shlex.quote(value)}" for flag, value, default in (
+            ("--main-root", args.main_root, "docs/results/main"),
+            ("--ablation-root", args.ablation_root, "docs/results/ablations"),
+            ("--section", args.section, "ablations"), ("--title", args.title, ""),
+            ("--results-md", args.results_md, "")) if value != default)
     lines += ["", "Trainable parameters are the head's (the base is frozen)."
               + (" Rows marked *not run* have no evaluation yet: see experiments/README.md for the command of each."
                  if missing else ""),
-              "", f"Made by `python experiments/ablations.py --task {args.task} --setting {args.setting}`."]
+              "", f"Made by `{command}`."]
     text = "\n".join(lines) + "\n"
     write_json(os.path.join(args.ablation_root, f"ablations_{args.setting}.json"), out)
     if args.results_md:
-        write_section(args.results_md, "ablations", text)
+        write_section(args.results_md, args.section, text)
     print(text)
     return 0
 

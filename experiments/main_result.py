@@ -70,6 +70,7 @@ def load_results(root: str) -> dict:
             entry["base_sha256"] = results.get("base_sha256")
             entry["device_kind"] = results.get("device_kind")
             entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
+            entry["bcp_run_config"] = results.get("bcp_run_config")  # the evaluated head's training config
             # eval.py saves results.json after every strategy; an evaluation stopped midway has
             # complete=False and only the strategies it finished (older files have no key)
             entry["complete"] = results.get("complete", True)

@@ -209,7 +209,7 @@ def test_ablations_table_marks_missing_runs(tmp_path):
     md = str(tmp_path / "RESULTS.md")
     assert ablations.main(["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md]) == 0
     body = report.read_section(md, "ablations")
-    assert body.count("| 12,345 | 75.0 [") == 1 + 5  # the softmax row + the default row in all 5 tables
+    assert body.count("| 12,345 | 300 | 75.0 [") == 1 + 5  # the softmax row + the default row in all 5 tables
     assert "| 1 layer | not run |" in body and "| cosine | not run |" in body
     saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
     assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
@@ -293,3 +293,34 @@ def test_merged_baselines_of_another_batch_size_are_named_next_to_the_table(tmp_
     body = report.read_section(md, "main_result")
     assert "| a | random | 50.0 [" in body and "| 6.00 |" in body and "| a | uncertainty |" in body
     assert f"--baselines-root {same} --baselines-root {tmp_path / 'sampling'}" in body
+
+
+def test_ablations_refuse_rows_from_another_base_or_scale(tmp_path, capsys):
+    """A row is read against the default row: one evaluated on another base (or instances) must
+    stop the table, not sit in it; a stand-in at another scale gets its own section and says so."""
+    from experiments import ablations
+
+    main_root, abl_root = str(tmp_path / "main"), str(tmp_path / "abl")
+    n = 20
+    rows = [_row("fixed-50", "fixed", np.arange(n) % 2, 4.0), _row("bcp (step 130)", "bcp", np.arange(n) % 4 > 0, 4.4)]
+    _write(main_root, "hang_ring", "clean", rows, base="act")
+    _write(os.path.join(abl_root, "success_reward"), "hang_ring", "clean", rows, base="flow")
+    md = str(tmp_path / "RESULTS.md")
+    argv = ["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md,
+            "--section", "ablations_cpu", "--title", "CPU stand-in"]
+    assert ablations.main(argv) == 1
+    assert "base differs" in capsys.readouterr().err and not os.path.exists(md)
+
+    os.remove(os.path.join(abl_root, "success_reward", "hang_ring", "clean", "results.json"))
+    _write(os.path.join(abl_root, "softmax_head"), "hang_ring", "clean", rows, base="act", seed=2000)
+    assert ablations.main(argv) == 1
+    assert "eval seed differs" in capsys.readouterr().err
+
+    os.remove(os.path.join(abl_root, "softmax_head", "hang_ring", "clean", "results.json"))
+    _write(os.path.join(abl_root, "cosine_lr"), "hang_ring", "clean", rows[:1] + [_row("bcp (step 40)", "bcp", np.arange(n) % 3 > 0, 5.0)],
+           base="act")
+    assert ablations.main(argv) == 0
+    body = report.read_section(md, "ablations_cpu")
+    assert body.startswith("### CPU stand-in") and report.read_section(md, "ablations") is None
+    assert "| cosine | ? | 40 |" in body and "| constant (default) | ? | 130 |" in body
+    assert f"--section ablations_cpu --title 'CPU stand-in' --results-md {md}" in body
