@@ -18,7 +18,7 @@ heads on ACT (experiments/README.md):
     python experiments/ablations.py --results-md docs/RESULTS.md
     python experiments/ablations.py --main-root docs/results/cpu_scale_act \
       --ablation-root docs/results/ablations_cpu_act --section ablations_cpu_act \
-      --title "Table 5 at CPU scale on ACT" --results-md docs/RESULTS.md
+      --title "Table 5 at CPU scale on ACT hang_ring (128 episodes/step, clean)" --results-md docs/RESULTS.md
 """
 from __future__ import annotations
 
@@ -151,7 +151,8 @@ def main(argv=None) -> int:
         out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path, **r})
     problems = mismatches(evaluated)
     if problems:
-        print("ablations.py: these rows are not comparable with each other:\n  " + "\n  ".join(problems), file=sys.stderr)
+        print("ablations.py: these rows are not comparable with each other:\n  " + "\n  ".join(problems),
+              file=sys.stderr)
         return 1
     # the command that rewrites this section: the flags that differ from their defaults
     command = f"python experiments/ablations.py --task {args.task} --setting {args.setting}" + "".join(

@@ -317,8 +317,8 @@ def test_ablations_refuse_rows_from_another_base_or_scale(tmp_path, capsys):
     assert "eval seed differs" in capsys.readouterr().err
 
     os.remove(os.path.join(abl_root, "softmax_head", "hang_ring", "clean", "results.json"))
-    _write(os.path.join(abl_root, "cosine_lr"), "hang_ring", "clean", rows[:1] + [_row("bcp (step 40)", "bcp", np.arange(n) % 3 > 0, 5.0)],
-           base="act")
+    partial = _row("bcp (step 40)", "bcp", np.arange(n) % 3 > 0, 5.0)  # a row of a run not finished
+    _write(os.path.join(abl_root, "cosine_lr"), "hang_ring", "clean", rows[:1] + [partial], base="act")
     assert ablations.main(argv) == 0
     body = report.read_section(md, "ablations_cpu")
     assert body.startswith("### CPU stand-in") and report.read_section(md, "ablations") is None
