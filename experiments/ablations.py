@@ -11,8 +11,8 @@ as not run. Writes the section `ablations` (or --section) of --results-md and
 
 Every row is compared with the default row, so all must come from heads trained at the same
 scale (episodes per step, rollout epochs, train steps) on the same base, and be evaluated on the
-same held-out instances (eval seed, episodes): rows that are not refuse the table, naming the
-differences. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
+same held-out instances (main_result.SAME: eval seed, episodes, episode length, setting): rows
+that are not refuse the table, naming the differences. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
 heads on ACT (experiments/README.md):
 
     python experiments/ablations.py --results-md docs/RESULTS.md
@@ -29,7 +29,7 @@ import shlex
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from experiments.main_result import load_results, paired_of  # noqa: E402
+from experiments.main_result import SAME, load_results, paired_of  # noqa: E402
 from experiments.report import sr_ci, write_json, write_section  # noqa: E402
 
 DEFAULT = None  # the main result's run
@@ -49,9 +49,9 @@ ROWS = (
     ("Table 8: learning-rate schedule", "lr", "constant (default)", DEFAULT),
     ("Table 8: learning-rate schedule", "lr", "cosine", "cosine_lr"),
 )
-# what must match between a row and the default row for the comparison to mean anything: the
-# evaluation's instances, and the training scale (no ablation changes these)
-SAME_INSTANCES = ("seed", "episodes")
+# what must match between a row and the default row for the comparison to mean anything, besides
+# the instances and the base (main_result.SAME and base_sha256, as for merged baselines): the
+# heads' training scale, which no ablation changes
 SAME_SCALE = (("grpo", "instances_per_step"), ("grpo", "group_size"), ("grpo", "rollout_epochs"),
               ("optim", "train_steps"), ("base_policy",), ("task",))
 
@@ -71,8 +71,8 @@ def load_row(results: dict, task: str, setting: str, root: str) -> dict | None:
         raise ValueError(f"{root}/{task}/{setting}/results.json: no bcp row (evaluate with --strategies fixed-50,bcp)")
     step = re.search(r"step (\d+)", entry["rows"]["bcp"].get("strategy", ""))
     return {"bcp": entry["rows"]["bcp"], "fixed-50": entry["rows"].get("fixed-50"), "paired": paired_of(entry),
-            "episodes": entry["config"]["episodes"], "seed": entry["config"].get("seed"),
-            "run": entry["config"].get("bcp_run"), "base": entry.get("base"),
+            "episodes": entry["config"]["episodes"], "instances": {key: entry["config"].get(key) for key in SAME},
+            "run": entry["config"].get("bcp_run"), "base": entry.get("base"), "base_sha256": entry.get("base_sha256"),
             "run_config": entry.get("bcp_run_config"), "step": int(step.group(1)) if step else None}
 
 
@@ -89,10 +89,11 @@ def mismatches(rows: dict[str, dict]) -> list[str]:
     comparable: the base, the held-out instances, the heads' training scale. Values a results.json
     does not record (older files) are not compared."""
     problems = []
-    fields = [("base", lambda r: r["base"])] + [(f"eval {k}", lambda r, k=k: r[k]) for k in SAME_INSTANCES] + [
+    fields = [("base", lambda r: r["base"]), ("base sha256", lambda r: r["base_sha256"])] + [
+        (f"eval {key}", lambda r, key=key: r["instances"][key]) for key in SAME] + [
         (".".join(path), lambda r, path=path: _config_value(r["run_config"], path)) for path in SAME_SCALE]
     for name, value in fields:
-        seen = {label: value(r) for label, r in rows.items() if value(r) not in (None, "")}
+        seen = {label: v for label, v in ((label, value(r)) for label, r in rows.items()) if v not in (None, "")}
         if len(set(map(repr, seen.values()))) > 1:
             problems.append(f"{name} differs: " + ", ".join(f"{label!r}: {v!r}" for label, v in seen.items()))
     return problems
