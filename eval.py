@@ -149,7 +149,7 @@ def load_bcp_strategy(run_dir: str, greedy: bool):
         raise ConfigError(f"bcp_run={run_dir!r}: {error}") from None
     config = loaded.config
     return Strategy("bcp", head=loaded.head, head_kind=config.head.kind, params=loaded.params,
-                    temperature=config.grpo.temperature, greedy=greedy,
+                    temperature=config.grpo.temperature, greedy=greedy, trained_step=loaded.step,
                     label=f"bcp{'-greedy' if greedy else ''} (step {loaded.step})"), config
 
 
@@ -322,6 +322,7 @@ def compare_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, t_i
             from bcp_jax.heads import count_params
 
             row["trainable_params"] = count_params(strategy.params)
+            row["trained_step"] = strategy.trained_step
         rows.append(row)
         on_row(rows)
         successes[strategy.name] = np.asarray(out["success"])

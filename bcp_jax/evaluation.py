@@ -35,7 +35,8 @@ class Strategy:
     kind: one of STRATEGY_NAMES. horizon: E for "fixed". samples: chunks drawn per decision for
     "uncertainty" / "aac" (the executed chunk is sample 0). threshold: action delta (m) for
     "action_trigger", per-step std (m) for "uncertainty"; alpha: AAC's movement floor.
-    head/params/temperature/greedy: the trained BCP head for "bcp".
+    head/params/temperature/greedy: the trained BCP head for "bcp"; trained_step: the training step
+    of its checkpoint (written into the evaluation's row).
     """
 
     kind: str
@@ -49,6 +50,7 @@ class Strategy:
     params: Any = None
     temperature: float = 1.0
     greedy: bool = False
+    trained_step: int | None = None
     label: str = ""
 
     @property

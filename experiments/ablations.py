@@ -69,11 +69,16 @@ def load_row(results: dict, task: str, setting: str, root: str) -> dict | None:
         return None
     if "bcp" not in entry["rows"]:
         raise ValueError(f"{root}/{task}/{setting}/results.json: no bcp row (evaluate with --strategies fixed-50,bcp)")
-    step = re.search(r"step (\d+)", entry["rows"]["bcp"].get("strategy", ""))
-    return {"bcp": entry["rows"]["bcp"], "fixed-50": entry["rows"].get("fixed-50"), "paired": paired_of(entry),
+    bcp = entry["rows"]["bcp"]
+    # evaluations before trained_step was written carry the step in their label only ("bcp (step 57)")
+    step = bcp.get("trained_step")
+    if step is None:
+        label_step = re.search(r"step (\d+)", bcp.get("strategy", ""))
+        step = int(label_step.group(1)) if label_step else None
+    return {"bcp": bcp, "fixed-50": entry["rows"].get("fixed-50"), "paired": paired_of(entry),
             "episodes": entry["config"]["episodes"], "instances": {key: entry["config"].get(key) for key in SAME},
             "run": entry["config"].get("bcp_run"), "base": entry.get("base"), "base_sha256": entry.get("base_sha256"),
-            "run_config": entry.get("bcp_run_config"), "step": int(step.group(1)) if step else None}
+            "run_config": entry.get("bcp_run_config"), "step": step}
 
 
 def _config_value(config: dict | None, path: tuple[str, ...]):

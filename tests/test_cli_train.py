@@ -49,7 +49,7 @@ def test_train_main_runs_resumes_and_archives(tmp_path, capsys):
     assert results["base"] == "flow" and results["bcp_run_config"]["head"]["width"] == 16
     task = results["tasks"]["place_pad"]
     bcp = task["rows"][1]
-    assert bcp["strategy"] == "bcp (step 3)" and bcp["trainable_params"] > 0
+    assert bcp["strategy"] == "bcp (step 3)" and bcp["trained_step"] == 3 and bcp["trainable_params"] > 0
     assert sum(map(sum, bcp["horizons_by_time"]["counts"])) == round(2 * bcp["calls"])
     (paired,) = task["paired"]
     assert (paired["a"], paired["b"], paired["n"]) == ("bcp (step 3)", "fixed-50", 2)

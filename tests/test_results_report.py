@@ -205,11 +205,14 @@ def test_ablations_table_marks_missing_runs(tmp_path):
     rows = [_row("fixed-50", "fixed", np.arange(n) % 2, 4.0), _row("bcp (step 300)", "bcp", np.arange(n) % 4 > 0, 4.4)]
     rows[1]["trainable_params"] = 12345
     _write(main_root, "hang_ring", "clean", rows)
-    _write(os.path.join(abl_root, "softmax_head"), "hang_ring", "clean", rows)
+    # eval.py writes the checkpoint's step as trained_step; older rows have it in their label only
+    softmax_rows = [rows[0], {**rows[1], "trained_step": 250}]
+    _write(os.path.join(abl_root, "softmax_head"), "hang_ring", "clean", softmax_rows)
     md = str(tmp_path / "RESULTS.md")
     assert ablations.main(["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md]) == 0
     body = report.read_section(md, "ablations")
-    assert body.count("| 12,345 | 300 | 75.0 [") == 1 + 5  # the softmax row + the default row in all 5 tables
+    assert body.count("| 12,345 | 300 | 75.0 [") == 5  # the default row (step from its label) in all 5 tables
+    assert body.count("| 12,345 | 250 | 75.0 [") == 1  # the softmax row (its trained_step)
     assert "| 1 layer | not run |" in body and "| cosine | not run |" in body
     saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
     assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
