@@ -8,6 +8,8 @@ runs (`docs/results/runs/<name>/`), and writes `<out>/<name>.png` per run plus t
 
     python experiments/curves.py docs/results/runs/* --out docs/results/curves --results-md docs/RESULTS.md
     python experiments/curves.py runs/main_hang_ring --keep docs/results/runs   # also copy metrics + manifest
+    python experiments/curves.py docs/results/runs/run_a docs/results/runs/run_b --steps 85:104
+                                           # only prints each run's means over steps 85-104 (both ends in)
 """
 from __future__ import annotations
 
@@ -72,6 +74,43 @@ def summary(rows: list[dict]) -> dict:
             "seconds_per_step": float(np.median([r["seconds"] for r in rows[1:] or rows]))}
 
 
+WINDOW_KEYS = {"success_rate": "charts/success_rate", "reference_success_rate": "charts/reference_success_rate",
+               "calls": "charts/calls", "reference_calls": "charts/reference_calls",
+               "mean_horizon": "charts/mean_horizon", "horizon_entropy": "losses/entropy"}
+
+
+def window_means(rows: list[dict], first: int, last: int) -> dict:
+    """Means over the steps first..last (both in) of the WINDOW_KEYS a run records: runs of one
+    seed compared at the same steps saw the same training instances."""
+    inside = [r for r in rows if first <= r["step"] <= last]
+    if not inside:
+        raise ValueError(f"no step in {first}..{last} (the run has steps {rows[0]['step']}..{rows[-1]['step']})")
+    means = {name: float(np.mean([r[key] for r in inside])) for name, key in WINDOW_KEYS.items() if key in inside[0]}
+    return {"steps": len(inside), **means}
+
+
+def parse_steps(text: str) -> tuple[int, int]:
+    try:
+        first, last = (int(part) for part in text.split(":"))
+    except ValueError:
+        raise ValueError(f"--steps {text!r}: expected FIRST:LAST, two step numbers (e.g. 85:104)") from None
+    if first > last:
+        raise ValueError(f"--steps {text!r}: FIRST must not exceed LAST")
+    return first, last
+
+
+def print_windows(sources: list[str], first: int, last: int) -> int:
+    lines = [f"means over training steps {first}-{last} (training rollouts, not held-out)",
+             "| run | steps | " + " | ".join(WINDOW_KEYS) + " |"]
+    for source in sources:
+        name, files = read_files(source)
+        means = window_means(parse_run(files)[0], first, last)
+        lines.append(f"| {name} | {means['steps']} | " + " | ".join(
+            f"{means[k]:.3f}" if k in means else "-" for k in WINDOW_KEYS) + " |")
+    print("\n".join(lines))
+    return 0
+
+
 def episodes_per_step(manifest: dict) -> str:
     """Training episodes per step (the paper's scale is 1024), "?" if unknown: the table shows it
     because runs at a smaller scale (a CPU's) are not the paper's runs. The manifest's `num_envs`
@@ -121,7 +160,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/results/curves")
     ap.add_argument("--keep", default="", help="also copy each run's metrics and manifest to <keep>/<name>/")
     ap.add_argument("--results-md", default="")
+    ap.add_argument("--steps", default="", metavar="FIRST:LAST",
+                    help="only print each run's means over these training steps (writes nothing)")
     args = ap.parse_args(argv)
+    if args.steps:
+        try:
+            return print_windows(args.runs, *parse_steps(args.steps))
+        except (ValueError, FileNotFoundError, tarfile.TarError) as error:
+            print(f"curves.py: {error}", file=sys.stderr)
+            return 1
     lines = ["### Training curves", "",
              f"Every run's curves against the fixed-50 reference member of its groups; numbers are the means of "
              f"the last {WINDOW} steps (training rollouts, the training instances: the tables above use held-out ones).", "",

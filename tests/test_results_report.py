@@ -197,6 +197,23 @@ def test_curves_from_a_run_dir_and_an_archive(tmp_path):
     assert curves.main([str(tmp_path / "nothing"), "--out", str(out)]) == 1
 
 
+def test_curves_window_means_over_chosen_steps(tmp_path, capsys):
+    from experiments import curves
+
+    _metrics_run(str(tmp_path / "run_a"))
+    rows, _ = curves.parse_run(curves.read_files(str(tmp_path / "run_a"))[1])
+    means = curves.window_means(rows, 5, 14)
+    assert means["steps"] == 10 and "horizon_entropy" not in means  # not recorded by this run
+    assert means["success_rate"] == pytest.approx(np.mean(np.arange(5, 15) / 30))
+    assert means["mean_horizon"] == pytest.approx(20 + np.mean(np.arange(5, 15)) / 2)
+    out = tmp_path / "untouched"
+    assert curves.main([str(tmp_path / "run_a"), "--steps", "5:14", "--out", str(out)]) == 0
+    assert "| run_a | 10 | 0.317 |" in capsys.readouterr().out and not out.exists()  # prints only
+    for bad in ("14:5", "5-14", "40:50"):  # reversed, malformed, outside the run
+        assert curves.main([str(tmp_path / "run_a"), "--steps", bad]) == 1
+        assert "curves.py: " in capsys.readouterr().err
+
+
 def test_ablations_table_marks_missing_runs(tmp_path):
     from experiments import ablations
 
