@@ -149,8 +149,7 @@ def load_bcp_strategy(run_dir: str, greedy: bool):
         raise ConfigError(f"bcp_run={run_dir!r}: {error}") from None
     config = loaded.config
     return Strategy("bcp", head=loaded.head, head_kind=config.head.kind, params=loaded.params,
-                    temperature=config.grpo.temperature, greedy=greedy, trained_step=loaded.step,
-                    label=f"bcp{'-greedy' if greedy else ''} (step {loaded.step})"), config
+                    temperature=config.grpo.temperature, greedy=greedy, trained_step=loaded.step), config
 
 
 def resolve_base(cfg: EvalConfig, run_config) -> str:

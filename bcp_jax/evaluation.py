@@ -51,12 +51,11 @@ class Strategy:
     temperature: float = 1.0
     greedy: bool = False
     trained_step: int | None = None
-    label: str = ""
 
     @property
     def name(self) -> str:
-        if self.label:
-            return self.label
+        if self.kind == "bcp" and self.trained_step is not None:  # the row's label: "bcp (step 300)"
+            return f"bcp{'-greedy' if self.greedy else ''} (step {self.trained_step})"
         return f"fixed-{self.horizon}" if self.kind == "fixed" else self.kind
 
 

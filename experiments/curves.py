@@ -64,19 +64,18 @@ def smooth(x: np.ndarray, window: int = WINDOW) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def summary(rows: list[dict]) -> dict:
-    last = rows[-WINDOW:]
-    mean = lambda k: float(np.mean([r[k] for r in last]))
-    return {"steps": int(rows[-1]["step"]), "window": len(last),
-            "success_rate": mean("charts/success_rate"), "reference_success_rate": mean("charts/reference_success_rate"),
-            "calls": mean("charts/calls"), "reference_calls": mean("charts/reference_calls"),
-            "mean_horizon": mean("charts/mean_horizon"),
-            "seconds_per_step": float(np.median([r["seconds"] for r in rows[1:] or rows]))}
-
-
+# summary name -> metrics.jsonl key; the section's table needs all but the entropy
 WINDOW_KEYS = {"success_rate": "charts/success_rate", "reference_success_rate": "charts/reference_success_rate",
                "calls": "charts/calls", "reference_calls": "charts/reference_calls",
                "mean_horizon": "charts/mean_horizon", "horizon_entropy": "losses/entropy"}
+SUMMARY_KEYS = ("success_rate", "reference_success_rate", "calls", "reference_calls", "mean_horizon")
+
+
+def summary(rows: list[dict]) -> dict:
+    last = rows[-WINDOW:]
+    return {"steps": int(rows[-1]["step"]), "window": len(last),
+            **{name: float(np.mean([r[WINDOW_KEYS[name]] for r in last])) for name in SUMMARY_KEYS},
+            "seconds_per_step": float(np.median([r["seconds"] for r in rows[1:] or rows]))}
 
 
 def window_means(rows: list[dict], first: int, last: int) -> dict:
