@@ -12,12 +12,14 @@ as not run. Writes the section `ablations` (or --section) of --results-md and
 Every row is compared with the default row, so all must come from heads trained at the same
 scale (episodes per step, rollout epochs, train steps) on the same base, and be evaluated on the
 same held-out instances (main_result.SAME: eval seed, episodes, episode length, setting): rows
-that are not refuse the table, naming the differences. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
+that are not refuse the table, naming the differences. Each row also gets an exact McNemar test
+against the default row on those instances (the paper orders Table 5's rows; this says whether a
+difference is more than noise). `--groups head` writes Table 5 only. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
 heads on ACT (experiments/README.md):
 
     python experiments/ablations.py --results-md docs/RESULTS.md
     python experiments/ablations.py --main-root docs/results/cpu_scale_act \
-      --ablation-root docs/results/ablations_cpu_act --section ablations_cpu_act \
+      --ablation-root docs/results/ablations_cpu_act --section ablations_cpu_act --groups head \
       --title "Table 5 at CPU scale on ACT hang_ring (128 episodes/step, clean)" --results-md docs/RESULTS.md
 """
 from __future__ import annotations
@@ -28,7 +30,10 @@ import re
 import shlex
 import sys
 
+import numpy as np
+
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.main_result import SAME, load_results, paired_of  # noqa: E402
 from experiments.report import sr_ci, write_json, write_section  # noqa: E402
 
@@ -49,6 +54,7 @@ ROWS = (
     ("Table 8: learning-rate schedule", "lr", "constant (default)", DEFAULT),
     ("Table 8: learning-rate schedule", "lr", "cosine", "cosine_lr"),
 )
+GROUPS = tuple(dict.fromkeys(group for _, group, _, _ in ROWS))  # the tables, in order: head, layers, ...
 # what must match between a row and the default row for the comparison to mean anything, besides
 # the instances and the base (main_result.SAME and base_sha256, as for merged baselines): the
 # heads' training scale, which no ablation changes
@@ -104,6 +110,17 @@ def mismatches(rows: dict[str, dict]) -> list[str]:
     return problems
 
 
+def vs_default(bcp: dict, default_bcp: dict | None) -> dict | None:
+    """Exact McNemar test of an ablation's BCP row against the default row's, paired on their
+    per-instance successes (bcp_jax.stats.mcnemar: difference = SR_row - SR_default), or None
+    where either has no per-instance record."""
+    if default_bcp is None or "successes" not in bcp or "successes" not in default_bcp:
+        return None
+    if len(bcp["successes"]) != len(default_bcp["successes"]):
+        return None  # other instances: mismatches() refuses the table
+    return mcnemar(np.asarray(bcp["successes"]), np.asarray(default_bcp["successes"]))
+
+
 def load_root(root: str) -> dict:
     """`load_results(root)`, or {} where nothing was evaluated yet."""
     try:
@@ -121,40 +138,56 @@ def main(argv=None) -> int:
     ap.add_argument("--results-md", default="")
     ap.add_argument("--section", default="ablations", help="the section of --results-md to write")
     ap.add_argument("--title", default="", help="the section's heading (default: Ablations on TASK ...)")
+    ap.add_argument("--groups", default=",".join(GROUPS),
+                    help=f"comma-separated tables to write (default: all): {', '.join(GROUPS)}")
     args = ap.parse_args(argv)
+    groups = [g.strip() for g in args.groups.split(",") if g.strip()]
+    unknown = sorted(set(groups) - set(GROUPS))
+    if unknown or not groups:
+        print(f"ablations.py: --groups {args.groups!r}: unknown {unknown or 'empty'}; allowed: {', '.join(GROUPS)}",
+              file=sys.stderr)
+        return 1
     heading = args.title or f"Ablations on {args.task} ({args.setting}; paper Tables 5, 7, 8)"
     out, lines, table = [], [f"### {heading}", ""], None
     header = ("| row | trainable params | steps trained | SR % [95% CI] | fixed-50 SR % (same instances) "
-              "| McNemar p vs fixed-50 | calls | exec. steps | mean E | runtime s (938.10 ms) |\n"
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    missing, loaded, evaluated = [], {}, {}
-    for title, group, label, name in ROWS:
+              "| McNemar p vs fixed-50 | vs default row: SR pts (McNemar p) "
+              "| calls | exec. steps | mean E | runtime s (938.10 ms) |\n"
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    # read every row first: each is also compared with the default row, which comes last in Table 5
+    missing, loaded, rows = [], {}, []
+    for title, group, label, name in (row for row in ROWS if row[1] in groups or row[3] is DEFAULT):
         root = results_root(name, args.main_root, args.ablation_root)
         path = os.path.join(root, args.task, args.setting, "results.json")
         try:
             if root not in loaded:  # the default row's (main) evaluation serves five tables: read it once
                 loaded[root] = load_root(root)
-            r = load_row(loaded[root], args.task, args.setting, root)
+            rows.append((title, group, label, name, path, load_row(loaded[root], args.task, args.setting, root)))
         except (ValueError, KeyError) as error:
             print(f"ablations.py: {error}", file=sys.stderr)
             return 1
+    default = next(r for _, _, _, name, _, r in rows if name is DEFAULT)
+    evaluated = {label: r for _, _, label, _, _, r in rows if r is not None}
+    for title, group, label, name, path, r in (row for row in rows if row[1] in groups):
         if title != table:
             lines += (["", f"**{title}**", "", header] if table else [f"**{title}**", "", header])
             table = title
         if r is None:
-            lines.append(f"| {label} | not run | | | | | | | | |")
+            lines.append(f"| {label} | not run | | | | | | | | | |")
             missing.append(label)
             out.append({"table": title, "group": group, "row": label, "ablation": name, "run": None})
             continue
-        evaluated[label] = r
         b, f, p = r["bcp"], r["fixed-50"], r["paired"]
         params = b.get("trainable_params")
         fixed = "" if f is None else f"{100 * f['success_rate']:.1f}"
         p_value = "" if p is None else f"{p['p_value']:.3g}"
+        # the same held-out instances (mismatches() below refuses the table otherwise): a paired test
+        versus = vs_default(b, None if default is None else default["bcp"]) if name is not DEFAULT else None
+        versus_cell = "" if versus is None else f"{100 * versus['difference']:+.1f} ({versus['p_value']:.3g})"
         lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {r['step'] or '?'} | {sr_ci(b)} | "
-                     f"{fixed} | {p_value} | "
+                     f"{fixed} | {p_value} | {'(this row)' if name is DEFAULT else versus_cell} | "
                      f"{b['calls']:.2f} | {b['executed_steps']:.1f} | {b['mean_horizon']:.1f} | {b['runtime_paper_s']:.1f} |")
-        out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path, **r})
+        out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path,
+                    **r, "vs_default": versus})
     problems = mismatches(evaluated)
     if problems:
         print("ablations.py: these rows are not comparable with each other:\n  " + "\n  ".join(problems),
@@ -166,6 +199,7 @@ def main(argv=None) -> int:
             ("--main-root", args.main_root, "docs/results/main"),
             ("--ablation-root", args.ablation_root, "docs/results/ablations"),
             ("--section", args.section, "ablations"), ("--title", args.title, ""),
+            ("--groups", ",".join(groups), ",".join(GROUPS)),
             ("--results-md", args.results_md, "")) if value != default)
     lines += ["", "Trainable parameters are the head's (the base is frozen)."
               + (" Rows marked *not run* have no evaluation yet: see experiments/README.md for the command of each."

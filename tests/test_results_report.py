@@ -225,14 +225,28 @@ def test_ablations_table_marks_missing_runs(tmp_path):
     # eval.py writes the checkpoint's step as trained_step; older rows have it in their label only
     softmax_rows = [rows[0], {**rows[1], "trained_step": 250}]
     _write(os.path.join(abl_root, "softmax_head"), "hang_ring", "clean", softmax_rows)
+    # a row that wins exactly where the default row fails: the paired test against the default row
+    _write(os.path.join(abl_root, "success_reward"), "hang_ring", "clean",
+           [rows[0], _row("bcp (step 300)", "bcp", np.ones(n), 5.0)])
     md = str(tmp_path / "RESULTS.md")
     assert ablations.main(["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md]) == 0
     body = report.read_section(md, "ablations")
+    assert "| success reward | ? | 300 | 100.0 [" in body.replace("RL (Bernoulli head), ", "")
+    assert "| +25.0 (0.0625) |" in body  # only it succeeds on the 5 instances the default fails: p = 2 / 2**5
+    assert "| +0.0 (1) |" in body and body.count("| (this row) |") == 5
     assert body.count("| 12,345 | 300 | 75.0 [") == 5  # the default row (step from its label) in all 5 tables
     assert body.count("| 12,345 | 250 | 75.0 [") == 1  # the softmax row (its trained_step)
     assert "| 1 layer | not run |" in body and "| cosine | not run |" in body
     saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
     assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
+    assert saved[1]["vs_default"]["only_a"] == 5 and saved[1]["vs_default"]["only_b"] == 0
+    # --groups head: Table 5 only (another instance set, e.g. a second eval seed, needs no Table 8)
+    argv = ["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md, "--section", "head_only"]
+    assert ablations.main(argv + ["--groups", "head"]) == 0
+    head_only = report.read_section(md, "head_only")
+    assert "**Table 5 / 7: head and reward**" in head_only and "Table 8" not in head_only
+    assert "--groups head" in head_only and "| +25.0 (0.0625) |" in head_only
+    assert ablations.main(argv + ["--groups", "head,layer"]) == 1  # a typo names what is allowed
 
 
 def test_baseline_rows_from_a_separate_evaluation_are_merged_only_on_the_same_instances(tmp_path):
