@@ -14,8 +14,8 @@ scale (episodes per step, rollout epochs, train steps) on the same base, and be 
 same held-out instances (main_result.SAME: eval seed, episodes, episode length, setting): rows
 that are not refuse the table, naming the differences. Each row also gets an exact McNemar test
 against the default row on those instances (the paper orders Table 5's rows; this says whether a
-difference is more than noise). `--groups head` writes Table 5 only. A stand-in at another scale takes its own roots and section, e.g. the CPU-scale
-heads on ACT (experiments/README.md):
+difference is more than noise). `--groups head` writes Table 5 only. A stand-in at another scale
+takes its own roots and section, e.g. the CPU-scale heads on ACT (experiments/README.md):
 
     python experiments/ablations.py --results-md docs/RESULTS.md
     python experiments/ablations.py --main-root docs/results/cpu_scale_act \
@@ -154,8 +154,9 @@ def main(argv=None) -> int:
               "| calls | exec. steps | mean E | runtime s (938.10 ms) |\n"
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     # read every row first: each is also compared with the default row, which comes last in Table 5
+    # (every table has a default row, so choosing tables always keeps it)
     missing, loaded, rows = [], {}, []
-    for title, group, label, name in (row for row in ROWS if row[1] in groups or row[3] is DEFAULT):
+    for title, group, label, name in (row for row in ROWS if row[1] in groups):
         root = results_root(name, args.main_root, args.ablation_root)
         path = os.path.join(root, args.task, args.setting, "results.json")
         try:
@@ -167,7 +168,7 @@ def main(argv=None) -> int:
             return 1
     default = next(r for _, _, _, name, _, r in rows if name is DEFAULT)
     evaluated = {label: r for _, _, label, _, _, r in rows if r is not None}
-    for title, group, label, name, path, r in (row for row in rows if row[1] in groups):
+    for title, group, label, name, path, r in rows:
         if title != table:
             lines += (["", f"**{title}**", "", header] if table else [f"**{title}**", "", header])
             table = title
@@ -181,10 +182,13 @@ def main(argv=None) -> int:
         fixed = "" if f is None else f"{100 * f['success_rate']:.1f}"
         p_value = "" if p is None else f"{p['p_value']:.3g}"
         # the same held-out instances (mismatches() below refuses the table otherwise): a paired test
-        versus = vs_default(b, None if default is None else default["bcp"]) if name is not DEFAULT else None
-        versus_cell = "" if versus is None else f"{100 * versus['difference']:+.1f} ({versus['p_value']:.3g})"
+        if name is DEFAULT:
+            versus, versus_cell = None, "(this row)"
+        else:
+            versus = vs_default(b, None if default is None else default["bcp"])
+            versus_cell = "" if versus is None else f"{100 * versus['difference']:+.1f} ({versus['p_value']:.3g})"
         lines.append(f"| {label} | {'?' if params is None else f'{params:,}'} | {r['step'] or '?'} | {sr_ci(b)} | "
-                     f"{fixed} | {p_value} | {'(this row)' if name is DEFAULT else versus_cell} | "
+                     f"{fixed} | {p_value} | {versus_cell} | "
                      f"{b['calls']:.2f} | {b['executed_steps']:.1f} | {b['mean_horizon']:.1f} | {b['runtime_paper_s']:.1f} |")
         out.append({"table": title, "group": group, "row": label, "ablation": name, "source": path,
                     **r, "vs_default": versus})

@@ -240,6 +240,8 @@ def test_ablations_table_marks_missing_runs(tmp_path):
     saved = json.loads(open(os.path.join(abl_root, "ablations_clean.json")).read())
     assert len(saved) == len(ablations.ROWS) and saved[0]["fixed-50"]["success_rate"] == 0.5
     assert saved[1]["vs_default"]["only_a"] == 5 and saved[1]["vs_default"]["only_b"] == 0
+    # every table has a default row, so choosing tables (--groups) always keeps the row they are read against
+    assert all(any(g == group and name is None for _, g, _, name in ablations.ROWS) for group in ablations.GROUPS)
     # --groups head: Table 5 only (another instance set, e.g. a second eval seed, needs no Table 8)
     argv = ["--main-root", main_root, "--ablation-root", abl_root, "--results-md", md, "--section", "head_only"]
     assert ablations.main(argv + ["--groups", "head"]) == 0
