@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shlex
 import sys
 
 import numpy as np
@@ -35,7 +34,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.main_result import SAME, load_results, paired_of  # noqa: E402
-from experiments.report import sr_ci, write_json, write_section  # noqa: E402
+from experiments.report import rerun_command, sr_ci, write_json, write_section  # noqa: E402
 
 DEFAULT = None  # the main result's run
 # (table, group, row label, ablation name or DEFAULT)
@@ -197,14 +196,13 @@ def main(argv=None) -> int:
         print("ablations.py: these rows are not comparable with each other:\n  " + "\n  ".join(problems),
               file=sys.stderr)
         return 1
-    # the command that rewrites this section: the flags that differ from their defaults
-    command = f"python experiments/ablations.py --task {args.task} --setting {args.setting}" + "".join(
-        f" {flag} {shlex.quote(value)}" for flag, value, default in (
-            ("--main-root", args.main_root, "docs/results/main"),
-            ("--ablation-root", args.ablation_root, "docs/results/ablations"),
-            ("--section", args.section, "ablations"), ("--title", args.title, ""),
-            ("--groups", ",".join(groups), ",".join(GROUPS)),
-            ("--results-md", args.results_md, "")) if value != default)
+    # --task and --setting always, so the line says which table it is; the rest where not default
+    command = rerun_command("experiments/ablations.py", options=(
+        ("--task", args.task, None), ("--setting", args.setting, None),
+        *((flag, getattr(args, dest), ap.get_default(dest)) for flag, dest in (
+            ("--main-root", "main_root"), ("--ablation-root", "ablation_root"), ("--section", "section"),
+            ("--title", "title"))),
+        ("--groups", ",".join(groups), ",".join(GROUPS)), ("--results-md", args.results_md, "")))
     lines += ["", "Trainable parameters are the head's (the base is frozen)."
               + (" Rows marked *not run* have no evaluation yet: see experiments/README.md for the command of each."
                  if missing else ""),

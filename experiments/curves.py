@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.checkpoint import MANIFEST, METRICS  # noqa: E402
-from experiments.report import write_json, write_section  # noqa: E402
+from experiments.report import rerun_command, write_json, write_section  # noqa: E402
 
 WINDOW = 20  # the curves' moving average and the "last steps" of the summary
 KEPT = (METRICS, MANIFEST)
@@ -199,7 +199,9 @@ def main(argv=None) -> int:
             for k, text in files.items():
                 with open(os.path.join(keep, k), "w") as f:
                     f.write(text)
-    lines += ["", f"Made by `python experiments/curves.py {' '.join(args.runs)} --out {args.out}`."]
+    command = rerun_command("experiments/curves.py", args.runs, (
+        ("--out", args.out, None), ("--keep", args.keep, ""), ("--results-md", args.results_md, "")))
+    lines += ["", f"Made by `{command}`."]
     text = "\n".join(lines) + "\n"
     write_json(os.path.join(args.out, "curves.json"), everything)
     if args.results_md:

@@ -31,7 +31,7 @@ from bcp_jax.base.protocol import PolicySpec, is_stochastic  # noqa: E402
 from bcp_jax.evaluation import estimated_runtime  # noqa: E402
 from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
-from experiments.report import pct, sr_ci, write_json, write_section  # noqa: E402
+from experiments.report import pct, rerun_command, sr_ci, write_json, write_section  # noqa: E402
 
 HEURISTICS = ("random", "action_trigger", "uncertainty", "aac")
 ALL_TASKS = 6  # the suite's tasks (envs_mjx.list_tasks()): the count targets are out of six
@@ -483,10 +483,10 @@ def main(argv=None) -> int:
     plot_horizons(summary, args.root)
     write_json(os.path.join(args.root, "summary.json"), summary)
     text = render(summary, args.title, args.root, os.path.dirname(args.results_md) if args.results_md else "docs")
-    command = f"python experiments/main_result.py --root {args.root}" + (
-        "".join(f" --baselines-root {r}" for r in args.baselines_root)) + (
-        f" --section {args.section} --results-md {args.results_md}" if args.results_md else "") + (
-        f' --title "{args.title}"' if args.title != ap.get_default("title") else "")
+    command = rerun_command("experiments/main_result.py", options=(
+        ("--root", args.root, None), ("--baselines-root", args.baselines_root, []),
+        ("--section", args.section, ap.get_default("section")), ("--results-md", args.results_md, ""),
+        ("--title", args.title, ap.get_default("title"))))
     text = f"{text}\nMade by `{command}` from `{args.root}/*/*/results.json`.\n"
     if args.results_md:
         write_section(args.results_md, args.section, text)

@@ -111,9 +111,11 @@ def main(argv=None) -> int:
                 f.write(text)
     if args.results_md:
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        from experiments.report import write_section
+        from experiments.report import rerun_command, write_section
 
-        command = f"python experiments/phase_shift.py --sweep {args.sweep} --results-md {args.results_md}"
+        command = rerun_command("experiments/phase_shift.py", options=(
+            ("--sweep", args.sweep, None), ("--json", args.json, ap.get_default("json")),
+            ("--md", args.md, ap.get_default("md")), ("--results-md", args.results_md, None)))
         write_section(args.results_md, "phase_shift", "\n".join(
             ["### Phase shift (paper Table 1, with the chi-square tests)", "", *lines, "", f"Made by `{command}`."]))
     print("\n".join(lines))

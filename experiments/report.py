@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
+from collections.abc import Iterable, Sequence
 
 RESULTS_MD = "docs/RESULTS.md"
 
@@ -47,6 +49,29 @@ def read_section(path: str, name: str) -> str | None:
     if start not in text or end not in text:
         return None
     return text.split(start, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def rerun_command(script: str, positionals: Sequence[str] = (),
+                  options: Iterable[tuple[str, str | Sequence[str], str | Sequence[str]]] = ()) -> str:
+    """The command that rewrites a section, for its "Made by" line: `python <script>`, the
+    positionals, then each `(flag, value, default)` option whose value differs from its default
+    (a list value repeats its flag; default None keeps the option always), each word quoted so
+    that the line can be pasted into a shell."""
+    words = ["python", script, *positionals]
+    for flag, value, default in options:
+        if value == default:
+            continue
+        for one in ([value] if isinstance(value, str) else value):
+            words += [flag, one]
+    return " ".join(_shell_word(word) for word in words)
+
+
+def _shell_word(word: str) -> str:
+    # double quotes read better than shlex's '...'"'"'...' for titles with an apostrophe; they are
+    # safe while the word holds none of the characters the shell expands inside them
+    if shlex.quote(word) == word or any(c in word for c in '"$`\\!'):
+        return shlex.quote(word)
+    return f'"{word}"'
 
 
 def write_json(path: str, data) -> None:

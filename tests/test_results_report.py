@@ -33,6 +33,20 @@ def test_write_section_replaces_only_its_own_block(tmp_path):
         report.write_section(path, "Bad Name", "x")
 
 
+def test_rerun_command_names_only_what_differs_and_pastes_into_a_shell():
+    import shlex
+
+    title = "the paper's runs; \"$HOME\""
+    command = report.rerun_command("experiments/x.py", ["runs/a b"], (
+        ("--root", "docs/results/main", None), ("--section", "main_result", "main_result"),
+        ("--baselines-root", ["b1", "b2"], []), ("--title", title, ""), ("--note", "it's", "")))
+    assert command.startswith("python experiments/x.py \"runs/a b\" --root docs/results/main --baselines-root b1")
+    assert "--section" not in command and '--note "it\'s"' in command  # default left out; apostrophe in "..."
+    assert shlex.split(command) == ["python", "experiments/x.py", "runs/a b", "--root", "docs/results/main",
+                                    "--baselines-root", "b1", "--baselines-root", "b2", "--title", title,
+                                    "--note", "it's"]
+
+
 def _row(name, kind, successes, calls, steps=180.0, horizon=40.0, t_infer=0.01):
     successes = [int(s) for s in successes]
     n, k = len(successes), sum(successes)
@@ -151,7 +165,8 @@ def test_main_result_writes_section_figures_and_summary(tmp_path):
     assert main_result.main(["--root", root, "--results-md", md]) == 0
     body = report.read_section(md, "main_result")
     assert "| a | bcp |" in body and "| all | bcp |" in body and "| low-success | bcp |" in body
-    assert "n/a (deterministic base)" in body and "Targets" in body and "Made by `python experiments/main_result.py" in body
+    assert "n/a (deterministic base)" in body and "Targets" in body
+    assert f"Made by `python experiments/main_result.py --root {root} --results-md {md}` from" in body
     for stem in ("sr_vs_runtime_clean", "sr_vs_runtime_randomized", "horizons_by_time_clean"):
         assert os.path.getsize(os.path.join(root, f"{stem}.png")) > 5000
     with open(os.path.join(root, "summary.json")) as f:
@@ -359,4 +374,4 @@ def test_ablations_refuse_rows_from_another_base_or_scale(tmp_path, capsys):
     body = report.read_section(md, "ablations_cpu")
     assert body.startswith("### CPU stand-in") and report.read_section(md, "ablations") is None
     assert "| cosine | ? | 40 |" in body and "| constant (default) | ? | 130 |" in body
-    assert f"--section ablations_cpu --title 'CPU stand-in' --results-md {md}" in body
+    assert f"--section ablations_cpu --title \"CPU stand-in\" --results-md {md}" in body
