@@ -267,17 +267,21 @@ def summarize(results: dict) -> dict:
 
 
 def _row_cells(row: dict | None) -> str:
-    if row is None:
-        return "n/a | | | | | "
+    if row is None:  # missing from this task's evaluation (e.g. one stopped midway): not the same as n/a
+        return "not run | | | | | "
     if row.get("not_applicable"):
         return "n/a (deterministic base) | | | | | "
     return (f"{sr_ci(row)} | {row['calls']:.2f} | {row['executed_steps']:.1f} | {row['mean_horizon']:.1f} | "
             f"{row['runtime_s']:.2f} | {row['runtime_paper_s']:.1f}")
 
 
-def _avg_cells(avg: dict | None) -> str:
+def _avg_cells(avg: dict | None, rows: list[dict | None]) -> str:
+    """An average's cells; `rows` are the strategy's rows on the averaged tasks, which say why
+    there is no average: n/a on some task (a deterministic base), or not run on every task."""
     if avg is None:
-        return "n/a | | | | | "
+        if any(r is not None and r.get("not_applicable") for r in rows):
+            return "n/a (deterministic base) | | | | | "
+        return "not run on every task | | | | | "
     return (f"{pct(avg['success_rate'])} | {avg['calls']:.2f} | {avg['executed_steps']:.1f} | "
             f"{avg['mean_horizon']:.1f} | {avg['runtime_s']:.2f} | {avg['runtime_paper_s']:.1f}")
 
@@ -321,11 +325,13 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
                               f"floating-point order a contact-rich rollout amplifies (experiments/README.md).")
         lines += ["", f"Averages over tasks (low-success: fixed-50 below {LOW_SUCCESS:.0%} in this setting: "
                   f"{', '.join(s['low_success_tasks']) or 'none'}):", "", HEADER.format(first="tasks")]
-        for label, key in (("all", "average"), ("low-success", "average_low_success")):
-            if key == "average_low_success" and not s["low_success_tasks"]:
+        for label, key, tasks in (("all", "average", s["tasks"]),
+                                  ("low-success", "average_low_success", s["low_success_tasks"])):
+            if not tasks:
                 continue
             for n in s["strategies"]:
-                lines.append(f"| {label} | {n} | {_avg_cells(s[key].get(n))} |")
+                rows = [s["per_task"][t].get(n) for t in tasks]
+                lines.append(f"| {label} | {n} | {_avg_cells(s[key].get(n), rows)} |")
         if s["paired"]:
             lines += ["", "BCP against fixed-50 on the paired instances (exact McNemar):", "",
                       "| task | SR_BCP - SR_fixed-50 | only BCP succeeds | only fixed-50 succeeds | p |",

@@ -156,6 +156,8 @@ def test_an_unfinished_evaluation_is_loaded_with_a_warning(tmp_path, capsys):
     assert main_result.main(["--root", root, "--results-md", md]) == 0
     body = report.read_section(md, "main_result")
     assert "| clean: BCP's success >= fixed-50's on at least 5 of 6 tasks | 1 of 1 (a) |" in body
+    # a strategy missing from a task's evaluation reads "not run", never "n/a" (not applicable)
+    assert "| b | bcp | not run |" in body and "| all | bcp | not run on every task |" in body
 
 
 def test_main_result_writes_section_figures_and_summary(tmp_path):
