@@ -376,10 +376,14 @@ def _panels(plt, count: int, cols: int, width: float, height: float):
 
 
 def _finish(plt, fig, axes, used: int, title: str, path: str, ncol: int) -> None:
-    """Blank the unused panels, one legend below (the first panel's), title, save."""
+    """Blank the unused panels, one legend below (every label of every panel, once), title, save."""
     for ax in list(axes.flat)[used:]:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
+    by_label = {}  # a strategy missing from the first panel (not run on that task) still gets its entry
+    for ax in list(axes.flat)[:used]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            by_label.setdefault(label, handle)
+    handles, labels = list(by_label.values()), list(by_label)
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), ncol) or 1, fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
@@ -391,6 +395,7 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
     """Figure 4: success (95 % CI) against estimated runtime (paper's t_infer), one point per
     strategy, one panel per task and one for the average."""
     plt = _pyplot()
+    from matplotlib import ticker
     written = []
     for setting in ("clean", "randomized"):
         s = summary.get(setting)
@@ -400,6 +405,7 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
         fig, axes = _panels(plt, len(panels), 4, 3.6, 3.0)
         colors = {n: plt.cm.tab10(i % 10) for i, n in enumerate(s["strategies"])}
         for ax, panel in zip(axes.flat, panels):
+            runtimes = []
             for n in s["strategies"]:
                 if panel == "average":
                     r = s["average"].get(n)
@@ -413,9 +419,18 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
                     ax.errorbar(r["runtime_paper_s"], r["success_rate"],
                                 yerr=[[r["success_rate"] - r["ci_lo"]], [r["ci_hi"] - r["success_rate"]]],
                                 fmt="o", color=colors[n], capsize=2, label=n)
+                runtimes.append(r["runtime_paper_s"])
+            # the sampling heuristics (uncertainty, AAC) cost 5-10x the others per episode: on a
+            # linear axis they squeeze every other strategy into one corner
+            log_x = bool(runtimes) and min(runtimes) > 0 and max(runtimes) > 3 * min(runtimes)
+            if log_x:
+                ax.set_xscale("log")
+                ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+                ax.xaxis.set_major_formatter(ticker.ScalarFormatter())
+                ax.xaxis.set_minor_formatter(ticker.NullFormatter())
             ax.set_title(panel, fontsize=9)
-            ax.grid(True, alpha=0.3)
-            ax.set_xlabel("runtime per episode (s, t_infer 938.10 ms)", fontsize=7)
+            ax.grid(True, alpha=0.3, which="both")
+            ax.set_xlabel("runtime per episode (s, t_infer 938.10 ms" + (", log scale)" if log_x else ")"), fontsize=7)
             ax.set_ylabel("success rate", fontsize=7)
         path = _fig(root, "sr_vs_runtime", setting)
         _finish(plt, fig, axes, len(panels), f"success against estimated runtime ({setting}; paper Fig. 4)", path, 9)
