@@ -37,6 +37,7 @@ import numpy as np
 
 from bcp_jax.config import ConfigError, describe_config, field_docs, load_config, to_dict
 from bcp_jax.eval_config import EvalConfig, parse_strategy_name, shell_overrides
+from bcp_jax.figures import set_runtime_axis
 
 COMMANDS = ("compare", "sweep")
 
@@ -594,10 +595,12 @@ def write_outputs(results: dict, command: str, cfg: EvalConfig, atomic_write_jso
             for task, p in paired:
                 lines.append(f"| {task} | {p['a']} | {p['b']} | {p['difference']:+.3f} | {p['only_a']} | {p['only_b']} "
                              f"| {p['p_value']:.3g} |")
-        ax.set_xlabel("estimated runtime per episode (s, paper's t_infer)")
+        log_x = set_runtime_axis(ax, [row["runtime_paper_s"] for r in results["tasks"].values()
+                                      for row in r["rows"] if not row.get("not_applicable")])
+        ax.set_xlabel("estimated runtime per episode (s, paper's t_infer" + (", log scale)" if log_x else ")"))
         ax.set_ylabel("success rate")
         ax.set_title("success vs runtime (paper Fig. 4)")
-        ax.grid(True, alpha=0.3)
+        ax.grid(True, alpha=0.3, which="both")
         ax.legend(fontsize=6)
         fig.tight_layout()
         atomic_write_bytes(os.path.join(cfg.out, "sr_vs_runtime.png"), _png(fig))

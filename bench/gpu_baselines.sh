@@ -6,7 +6,8 @@
 # (12 at once on the GPU), EPISODES instances, eval seed 1000 (as bench/gpu_experiment.sh).
 #   bash bench/gpu_baselines.sh [TIMEOUT_S (480)]   -> $OUT/baselines.tar.gz (docs/results/<GROUP>/...)
 # Env: EPISODES (200), BASE (flow), GROUP (baselines; e.g. baselines_act with BASE=act), TASKS (all
-#      six), STRATEGIES (the eight head-independent ones), EVAL_ARGS (more eval.py flags).
+#      six), SETTINGS (clean randomized; one of them splits a slow strategy such as AAC over two
+#      calls), STRATEGIES (the eight head-independent ones), EVAL_ARGS (more eval.py flags).
 set -uo pipefail
 timeout=${1:-480}
 OUT=${OUT:-runs/gpu}
@@ -14,6 +15,7 @@ EPISODES=${EPISODES:-200}
 BASE=${BASE:-flow}
 GROUP=${GROUP:-baselines}
 TASKS=${TASKS:-place_pad stack_blocks peg_insert put_in_basket press_buttons hang_ring}
+SETTINGS=${SETTINGS:-clean randomized}
 STRATEGIES=${STRATEGIES:-fixed-20,fixed-30,fixed-40,fixed-50,random,action_trigger,uncertainty,aac}
 EVAL_ARGS=${EVAL_ARGS:-}
 mkdir -p "$OUT" runs/baselines_logs
@@ -21,7 +23,7 @@ mkdir -p "$OUT" runs/baselines_logs
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # 12 processes share the GPU
 t0=$(date +%s)
 pids=()
-for setting in clean randomized; do
+for setting in $SETTINGS; do
   for task in $TASKS; do
     timeout "$timeout" python3 eval.py compare --base "$BASE" --tasks "$task" --setting "$setting" \
       --episodes "$EPISODES" --batch-size "$EPISODES" --seed 1000 \

@@ -29,6 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.base.export import read_policy_manifest  # noqa: E402
 from bcp_jax.base.protocol import PolicySpec, is_stochastic  # noqa: E402
 from bcp_jax.evaluation import estimated_runtime  # noqa: E402
+from bcp_jax.figures import set_runtime_axis  # noqa: E402
 from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, rerun_command, sr_ci, write_json, write_section  # noqa: E402
@@ -395,7 +396,6 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
     """Figure 4: success (95 % CI) against estimated runtime (paper's t_infer), one point per
     strategy, one panel per task and one for the average."""
     plt = _pyplot()
-    from matplotlib import ticker
     written = []
     for setting in ("clean", "randomized"):
         s = summary.get(setting)
@@ -420,14 +420,7 @@ def plot_strategies(summary: dict, root: str) -> list[str]:
                                 yerr=[[r["success_rate"] - r["ci_lo"]], [r["ci_hi"] - r["success_rate"]]],
                                 fmt="o", color=colors[n], capsize=2, label=n)
                 runtimes.append(r["runtime_paper_s"])
-            # the sampling heuristics (uncertainty, AAC) cost 5-10x the others per episode: on a
-            # linear axis they squeeze every other strategy into one corner
-            log_x = bool(runtimes) and min(runtimes) > 0 and max(runtimes) > 3 * min(runtimes)
-            if log_x:
-                ax.set_xscale("log")
-                ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
-                ax.xaxis.set_major_formatter(ticker.ScalarFormatter())
-                ax.xaxis.set_minor_formatter(ticker.NullFormatter())
+            log_x = set_runtime_axis(ax, runtimes)
             ax.set_title(panel, fontsize=9)
             ax.grid(True, alpha=0.3, which="both")
             ax.set_xlabel("runtime per episode (s, t_infer 938.10 ms" + (", log scale)" if log_x else ")"), fontsize=7)

@@ -377,3 +377,21 @@ def test_ablations_refuse_rows_from_another_base_or_scale(tmp_path, capsys):
     assert body.startswith("### CPU stand-in") and report.read_section(md, "ablations") is None
     assert "| cosine | ? | 40 |" in body and "| constant (default) | ? | 130 |" in body
     assert f"--section ablations_cpu --title \"CPU stand-in\" --results-md {md}" in body
+
+
+def test_runtime_axis_goes_log_only_past_the_span():
+    """eval.py's and main_result.py's success-vs-runtime plots share one rule: log x past 3x."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bcp_jax.figures import LOG_SPAN, set_runtime_axis
+
+    fig, (narrow, wide, empty) = plt.subplots(1, 3)
+    assert not set_runtime_axis(narrow, [10.0, 10.0 * LOG_SPAN])
+    assert narrow.get_xscale() == "linear"
+    assert set_runtime_axis(wide, [10.5, 46.0, 92.4])  # fixed-E, uncertainty, AAC (session 20)
+    assert wide.get_xscale() == "log"
+    assert not set_runtime_axis(empty, []) and empty.get_xscale() == "linear"
+    plt.close(fig)
