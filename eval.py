@@ -576,6 +576,7 @@ def write_outputs(results: dict, command: str, cfg: EvalConfig, atomic_write_jso
         lines.append("| task | strategy | SR [95% CI] | calls | exec. steps | mean E | runtime (s, measured t_infer) | runtime (s, paper 938.10 ms) |")
         lines.append("|---|---|---|---|---|---|---|---|")
         fig, ax = plt.subplots(figsize=(6, 4))
+        plotted_runtimes = []  # the points drawn, for the runtime axis
         for task, r in results["tasks"].items():
             for row in r["rows"]:
                 if row.get("not_applicable"):
@@ -587,6 +588,7 @@ def write_outputs(results: dict, command: str, cfg: EvalConfig, atomic_write_jso
                 ax.errorbar(row["runtime_paper_s"], row["success_rate"],
                             yerr=[[row["success_rate"] - row["ci_lo"]], [row["ci_hi"] - row["success_rate"]]],
                             marker="o", capsize=3, label=f"{task}: {row['strategy']}")
+                plotted_runtimes.append(row["runtime_paper_s"])
         paired = [(task, p) for task, r in results["tasks"].items() for p in r.get("paired", [])]
         if paired:
             lines.append("\nPaired test on the same instances (exact McNemar):\n")
@@ -595,8 +597,7 @@ def write_outputs(results: dict, command: str, cfg: EvalConfig, atomic_write_jso
             for task, p in paired:
                 lines.append(f"| {task} | {p['a']} | {p['b']} | {p['difference']:+.3f} | {p['only_a']} | {p['only_b']} "
                              f"| {p['p_value']:.3g} |")
-        log_x = set_runtime_axis(ax, [row["runtime_paper_s"] for r in results["tasks"].values()
-                                      for row in r["rows"] if not row.get("not_applicable")])
+        log_x = set_runtime_axis(ax, plotted_runtimes)
         ax.set_xlabel("estimated runtime per episode (s, paper's t_infer" + (", log scale)" if log_x else ")"))
         ax.set_ylabel("success rate")
         ax.set_title("success vs runtime (paper Fig. 4)")
