@@ -236,7 +236,11 @@ def extract_archive(path: str, out_dir: str) -> None:
         raise RunError(f"{path}: run archive not found")
     if os.path.exists(os.path.join(out_dir, MANIFEST)):
         raise RunError(f"{out_dir} already holds a run: resume it there, or --resume-from into a new out_dir")
-    staging = tempfile.mkdtemp(dir=os.path.dirname(os.path.abspath(out_dir)) or ".", prefix=".extract-")
+    # stage beside out_dir (same filesystem, so the moves below are renames); on a fresh machine
+    # its parent (e.g. runs/) may not exist yet
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    os.makedirs(parent, exist_ok=True)
+    staging = tempfile.mkdtemp(dir=parent, prefix=".extract-")
     try:
         with tarfile.open(path, "r:gz") as tar:
             tar.extractall(staging, filter="data")

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import tarfile
 import textwrap
 import time
 
@@ -391,3 +392,16 @@ def test_a_damaged_archive_gets_a_one_line_error(tmp_path):
     assert str(archive) in str(error.value) and "\n" not in str(error.value)
     with pytest.raises(checkpoint.RunError, match="not found"):
         checkpoint.extract_archive(str(tmp_path / "missing.tar.gz"), str(tmp_path / "out"))
+
+
+def test_an_archive_unpacks_into_a_folder_whose_parent_does_not_exist_yet(tmp_path):
+    # a fresh machine has no runs/ yet: --resume-from must create it, not fail in mkdtemp
+    archive = tmp_path / "run.tar.gz"
+    with tarfile.open(archive, "w:gz") as tar:
+        manifest = tmp_path / checkpoint.MANIFEST
+        manifest.write_text("{}")
+        tar.add(manifest, arcname=checkpoint.MANIFEST)
+    out_dir = tmp_path / "runs" / "main_hang_ring"
+    checkpoint.extract_archive(str(archive), str(out_dir))
+    assert (out_dir / checkpoint.MANIFEST).read_text() == "{}"
+    assert [name for name in os.listdir(tmp_path / "runs") if name.startswith(".extract-")] == []
