@@ -6,7 +6,8 @@ writes, for each setting:
   - the table: success with its 95 % Wilson interval, calls, executed steps, mean horizon,
     estimated runtime with the measured t_infer and with the paper's 938.10 ms;
   - averages over all tasks and over the low-success tasks (fixed-50 below 90 % in that setting);
-  - McNemar's exact test of BCP against fixed-50 on the paired instances, per task and pooled;
+  - McNemar's exact test of BCP against fixed-50 on the paired instances, per task and pooled,
+    and against each task's best fixed horizon (an oracle's pick on the same instances);
   - the paper's targets, each with the number that decides it (computed here, never typed in);
   - `<root>/sr_vs_runtime_<setting>.png` (Figure 4: one panel per task and the average) and
     `<root>/horizons_by_time_<setting>.png` (where BCP's chosen horizons fall in the episode);
@@ -160,6 +161,20 @@ def pooled_mcnemar(by_task: dict, tasks: list[str], a: str = "bcp", b: str = "fi
     return {"n": len(sa), **mcnemar(np.asarray(sa, np.float32), np.asarray(sb, np.float32))}
 
 
+def best_fixed_paired(rows: dict) -> dict | None:
+    """BCP against the fixed horizon with the highest success on this task's instances (ties: the
+    longer horizon, fewer calls), McNemar on the paired instances. The horizon is picked after
+    seeing these instances, so the bar is an oracle's and favours the fixed side: fixed-50 is the
+    issue's reference, this says whether BCP also matches the best single E per task."""
+    bcp = rows.get("bcp")
+    fixed = [n for n, r in rows.items() if n.startswith("fixed-") and not r.get("not_applicable") and "successes" in r]
+    if not bcp or "successes" not in bcp or not fixed:
+        return None
+    best = max(fixed, key=lambda n: (rows[n]["success_rate"], int(n.split("-", 1)[1])))
+    result = mcnemar(np.asarray(bcp["successes"], np.float32), np.asarray(rows[best]["successes"], np.float32))
+    return {"fixed": best, "n": len(bcp["successes"]), **result}
+
+
 def paired_of(entry: dict) -> dict | None:
     for p in entry.get("paired", []):
         if p["a"].startswith("bcp") and not p["a"].startswith("bcp-greedy") and p["b"] == "fixed-50":
@@ -258,6 +273,7 @@ def summarize(results: dict) -> dict:
             "average_low_success": averages(by_task, low, names),
             "paired": {t: p for t in tasks if (p := paired_of(by_task[t]))},
             "pooled_paired": pooled_mcnemar(by_task, tasks),
+            "paired_best_fixed": {t: p for t in tasks if (p := best_fixed_paired(by_task[t]["rows"]))},
             "episodes": sorted({by_task[t]["config"]["episodes"] for t in tasks}),
             "seeds": sorted({by_task[t]["config"]["seed"] for t in tasks}),
             "bases": sorted({by_task[t]["base"] for t in tasks}),
@@ -342,6 +358,14 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
             if s["pooled_paired"]:
                 p = s["pooled_paired"]
                 lines.append(f"| all ({p['n']} instances) | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
+                             f"{p['only_b']} | {p['p_value']:.3g} |")
+        if s["paired_best_fixed"]:
+            lines += ["", "BCP against each task's best fixed horizon (the E with the highest success on these same "
+                      "instances, picked after seeing them: an oracle's bar; exact McNemar):", "",
+                      "| task | best fixed | SR_BCP - SR_best | only BCP succeeds | only the fixed succeeds | p |",
+                      "| --- | --- | --- | --- | --- | --- |"]
+            for t, p in s["paired_best_fixed"].items():
+                lines.append(f"| {t} | {p['fixed']} | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
                              f"{p['only_b']} | {p['p_value']:.3g} |")
         lines += ["", f"![success against runtime, {setting}]({os.path.relpath(_fig(root, 'sr_vs_runtime', setting), md_dir)})"]
         if any("bcp" in s["per_task"][t] for t in s["tasks"]):

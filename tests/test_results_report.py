@@ -117,6 +117,22 @@ def test_main_result_tables_averages_tests_and_targets(tmp_path):
     assert met["clean: BCP's calls per episode at most 1.3x fixed-50's (mean over tasks)"] is True
     assert met["randomized (never trained on): BCP's mean success not below fixed-50's"] is True  # equal
     assert clean["paired"]["a"]["p_value"] < 0.05 and clean["paired"]["a"]["difference"] > 0.05
+    # the only fixed horizon here is fixed-50, so the best-fixed test repeats the fixed-50 one
+    best = clean["paired_best_fixed"]["a"]
+    assert best["fixed"] == "fixed-50" and best["p_value"] == pytest.approx(clean["paired"]["a"]["p_value"])
+
+
+def test_best_fixed_horizon_is_the_most_successful_and_the_longer_on_a_tie():
+    bcp = np.array([1, 1, 1, 0, 1, 0, 1, 1])
+    rows = {"bcp": _row("bcp (step 300)", "bcp", bcp, 4.5),
+            "fixed-20": _row("fixed-20", "fixed", [1, 1, 1, 1, 1, 1, 0, 0], 9.0),
+            "fixed-40": _row("fixed-40", "fixed", [1, 1, 1, 1, 0, 1, 1, 0], 5.0),
+            "fixed-50": _row("fixed-50", "fixed", [0, 0, 1, 0, 0, 0, 1, 0], 4.0),
+            "random": _row("random", "random", np.ones(8), 6.0)}  # not a fixed horizon: never the bar
+    best = main_result.best_fixed_paired(rows)
+    assert best["fixed"] == "fixed-40" and best["n"] == 8  # 6 of 8, tied with fixed-20: the longer E
+    assert (best["only_a"], best["only_b"]) == (2, 2) and best["difference"] == pytest.approx(0.0)
+    assert main_result.best_fixed_paired({"fixed-50": rows["fixed-50"]}) is None  # no BCP row
 
 
 def test_sampling_heuristics_do_not_leave_the_heuristics_target_open_on_the_act_base(tmp_path):
