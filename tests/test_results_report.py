@@ -411,3 +411,29 @@ def test_runtime_axis_goes_log_only_past_the_span():
     assert wide.get_xscale() == "log"
     assert not set_runtime_axis(empty, []) and empty.get_xscale() == "linear"
     plt.close(fig)
+
+
+def test_pooled_paired_test_concatenates_the_sets_and_refuses_other_instances(tmp_path, capsys):
+    from experiments import pooled_paired
+
+    rng = np.random.default_rng(3)
+    sets = []
+    for seed in (1000, 2000):
+        a, b = (rng.random(30) < 0.7).astype(int), (rng.random(30) < 0.4).astype(int)
+        root = str(tmp_path / f"seed{seed}")
+        _write(root, "a", "clean", [_row("fixed-50", "fixed", b, 4.0), _row("bcp (step 130)", "bcp", a, 4.5)], seed=seed)
+        sets.append((os.path.join(root, "a", "clean"), a, b))
+    result = pooled_paired.pool([f"{d}:bcp" for d, _, _ in sets], [f"{d}:fixed-50" for d, _, _ in sets])
+    expected = mcnemar(np.concatenate([s[1] for s in sets]).astype(np.float32),
+                       np.concatenate([s[2] for s in sets]).astype(np.float32))
+    assert result["n"] == 60 and result["p_value"] == pytest.approx(expected["p_value"])
+    assert (result["only_a"], result["only_b"]) == (expected["only_a"], expected["only_b"])
+    # the i-th --a is paired with the i-th --b: seed 1000 against seed 2000 is not the same instances
+    with pytest.raises(ValueError, match="not the same instances"):
+        pooled_paired.pool([f"{sets[0][0]}:bcp"], [f"{sets[1][0]}:fixed-50"])
+    with pytest.raises(ValueError, match="no row 'fixed-40'; it has fixed-50, bcp"):
+        pooled_paired.load_row(f"{sets[0][0]}:fixed-40")
+    assert pooled_paired.main(["--a", f"{sets[0][0]}:bcp", "--b", f"{sets[0][0]}:fixed-50"]) == 0
+    assert "pooled over 30 paired instances" in capsys.readouterr().out
+    assert pooled_paired.main(["--a", f"{sets[0][0]}:bcp", f"{sets[1][0]}:bcp", "--b", f"{sets[0][0]}:fixed-50"]) == 1
+    assert "give each --a its --b" in capsys.readouterr().err
