@@ -4,7 +4,8 @@ One evaluation of 200 instances often cannot tell a 5-point difference from nois
 same two heads on a second held-out set (another eval seed) and pooling the paired instances
 can. Each argument names one evaluation's row as `DIR:STRATEGY` (DIR holds eval.py's
 results.json; STRATEGY as main_result.py names rows: `bcp`, `fixed-50`, ...). The i-th `--a` is
-paired with the i-th `--b`, which must be the same instances (task, setting, eval seed, episodes).
+paired with the i-th `--b`, which must be the same instances (the task and main_result.SAME:
+eval seed, episodes, episode length, setting).
 
     python experiments/pooled_paired.py \\
         --a docs/results/ablations_cpu_act/coarse_horizons/hang_ring/clean:bcp \\
@@ -23,14 +24,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.stats import mcnemar  # noqa: E402
-from experiments.main_result import canonical  # noqa: E402
-
-# what two rows must share to be paired instance by instance
-SAME_INSTANCES = ("setting", "seed", "episodes")
+from experiments.main_result import SAME, canonical  # noqa: E402
 
 
 def load_row(spec: str) -> tuple[dict, dict]:
-    """(row, instances) of `DIR:STRATEGY`; instances = task and the SAME_INSTANCES config keys."""
+    """(row, instances) of `DIR:STRATEGY`; instances = the task and the evaluation's SAME config keys."""
     directory, sep, strategy = spec.rpartition(":")
     if not sep or not directory or not strategy:
         raise ValueError(f"{spec!r}: expected DIR:STRATEGY (e.g. docs/results/main/hang_ring/clean:bcp)")
@@ -48,7 +46,7 @@ def load_row(spec: str) -> tuple[dict, dict]:
     row = rows[strategy]
     if row.get("not_applicable") or "successes" not in row:
         raise ValueError(f"{spec}: the row has no per-instance successes to pair")
-    return row, {"task": task, **{k: results["config"][k] for k in SAME_INSTANCES}}
+    return row, {"task": task, **{k: results["config"].get(k) for k in SAME}}
 
 
 def pool(a_specs: list[str], b_specs: list[str]) -> dict:
