@@ -50,8 +50,33 @@ def canonical(row: dict) -> str:
     return row["strategy"]
 
 
+def load_entry(path: str, task: str | None = None) -> tuple[str, dict]:
+    """(task, entry) of one eval.py results.json: the task's entry, its "rows" keyed by canonical
+    name, with the file's base, device and configs beside them. `task=None`: the file must hold
+    exactly one task (pooled_paired.py names folders, not tasks)."""
+    with open(path) as f:
+        results = json.load(f)
+    if task is None:
+        if len(results["tasks"]) != 1:
+            raise ValueError(f"{path} holds tasks {sorted(results['tasks'])}: name a folder of one task's evaluation")
+        (task,) = results["tasks"]
+    elif task not in results["tasks"]:
+        raise ValueError(f"{path} has tasks {list(results['tasks'])}, not {task!r}")
+    entry = dict(results["tasks"][task])
+    entry["rows"] = {canonical(r): r for r in entry["rows"]}
+    entry["base"] = results["base"]
+    entry["base_sha256"] = results.get("base_sha256")
+    entry["device_kind"] = results.get("device_kind")
+    entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
+    entry["bcp_run_config"] = results.get("bcp_run_config")  # the evaluated head's training config
+    # eval.py saves results.json after every strategy; an evaluation stopped midway has
+    # complete=False and only the strategies it finished (older files have no key)
+    entry["complete"] = results.get("complete", True)
+    return task, entry
+
+
 def load_results(root: str) -> dict:
-    """{setting: {task: results.json's task entry (with "rows" keyed by canonical name)}}."""
+    """{setting: {task: results.json's task entry (load_entry)}}."""
     out: dict = {}
     if not os.path.isdir(root):
         raise FileNotFoundError(f"{root}: no such directory (expected {root}/<task>/<setting>/results.json)")
@@ -60,22 +85,9 @@ def load_results(root: str) -> dict:
             path = os.path.join(root, task, setting, "results.json")
             if not os.path.exists(path):
                 continue
-            with open(path) as f:
-                results = json.load(f)
-            if task not in results["tasks"]:
-                raise ValueError(f"{path} has tasks {list(results['tasks'])}, not {task!r}")
-            if results["config"]["setting"] != setting:
-                raise ValueError(f"{path} was evaluated in setting {results['config']['setting']!r}, not {setting!r}")
-            entry = dict(results["tasks"][task])
-            entry["rows"] = {canonical(r): r for r in entry["rows"]}
-            entry["base"] = results["base"]
-            entry["base_sha256"] = results.get("base_sha256")
-            entry["device_kind"] = results.get("device_kind")
-            entry["config"] = results["config"]  # the EvalConfig: seed, episodes, bcp_run, ...
-            entry["bcp_run_config"] = results.get("bcp_run_config")  # the evaluated head's training config
-            # eval.py saves results.json after every strategy; an evaluation stopped midway has
-            # complete=False and only the strategies it finished (older files have no key)
-            entry["complete"] = results.get("complete", True)
+            _, entry = load_entry(path, task)
+            if entry["config"]["setting"] != setting:
+                raise ValueError(f"{path} was evaluated in setting {entry['config']['setting']!r}, not {setting!r}")
             if not entry["complete"]:
                 print(f"warning: {path} is an unfinished evaluation (strategies so far: "
                       f"{', '.join(entry['rows'])})", file=sys.stderr)

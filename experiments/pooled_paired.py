@@ -16,7 +16,6 @@ eval seed, episodes, episode length, setting).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -24,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.stats import mcnemar  # noqa: E402
-from experiments.main_result import SAME, canonical  # noqa: E402
+from experiments.main_result import SAME, load_entry  # noqa: E402
 
 
 def load_row(spec: str) -> tuple[dict, dict]:
@@ -35,18 +34,14 @@ def load_row(spec: str) -> tuple[dict, dict]:
     path = os.path.join(directory, "results.json")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no results.json (eval.py compare --out {directory})")
-    with open(path) as f:
-        results = json.load(f)
-    if len(results["tasks"]) != 1:
-        raise ValueError(f"{path} holds tasks {sorted(results['tasks'])}: name a folder of one task's evaluation")
-    (task, entry), = results["tasks"].items()
-    rows = {canonical(r): r for r in entry["rows"]}
+    task, entry = load_entry(path)
+    rows = entry["rows"]
     if strategy not in rows:
         raise ValueError(f"{path} has no row {strategy!r}; it has {', '.join(rows)}")
     row = rows[strategy]
     if row.get("not_applicable") or "successes" not in row:
         raise ValueError(f"{spec}: the row has no per-instance successes to pair")
-    return row, {"task": task, **{k: results["config"].get(k) for k in SAME}}
+    return row, {"task": task, **{k: entry["config"].get(k) for k in SAME}}
 
 
 def pool(a_specs: list[str], b_specs: list[str]) -> dict:
