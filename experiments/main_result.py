@@ -295,6 +295,17 @@ def summarize(results: dict) -> dict:
     return summary
 
 
+def _t_infer_text(inference_seconds: dict) -> str:
+    """The measured t_infer each task's rows use: each task's BCP evaluation measures its own (one
+    number when they agree to 0.1 ms), so a single mean over tasks would name a call time that no
+    row was computed with."""
+    ms = {t: f"{1000 * s:.1f}" for t, s in inference_seconds.items()}
+    if len(set(ms.values())) == 1:
+        return f"measured t_infer {next(iter(ms.values()))} ms per call"
+    return "measured t_infer per call (each task's rows use their own): " + ", ".join(
+        f"{t} {v} ms" for t, v in ms.items())
+
+
 def _row_cells(row: dict | None) -> str:
     if row is None:  # missing from this task's evaluation (e.g. one stopped midway): not the same as n/a
         return "not run | | | | | "
@@ -326,11 +337,10 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
         s = summary.get(setting)
         if not s:
             continue
-        t_infer = np.mean(list(s["inference_seconds"].values()))
         lines += [f"#### {setting}", "",
                   f"Base {', '.join(s['bases'])}; {', '.join(map(str, s['episodes']))} episodes per row, the same "
-                  f"instances for every strategy (eval seed {', '.join(map(str, s['seeds']))}); measured "
-                  f"t_infer {1000 * t_infer:.1f} ms per call.", "", HEADER.format(first="task")]
+                  f"instances for every strategy (eval seed {', '.join(map(str, s['seeds']))}); "
+                  f"{_t_infer_text(s['inference_seconds'])}.", "", HEADER.format(first="task")]
         for t in s["tasks"]:
             for n in s["strategies"]:
                 lines.append(f"| {t} | {n} | {_row_cells(s['per_task'][t].get(n))} |")
@@ -344,7 +354,7 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
                                if "runtime_rescaled_from_t_infer" in r})
             if rescaled:
                 lines[-1] += (f" Some were evaluated on another device ({', '.join(rescaled)} per call there): their "
-                              f"measured-t_infer runtime is recomputed at the t_infer above from their calls and "
+                              f"measured-t_infer runtime is recomputed at their task's t_infer above from their calls and "
                               f"steps (the estimate is linear in t_infer); success, calls and steps are as measured.")
             batches = sorted({f"`{r['source']}` at {r['batch_size']}" for t in s["tasks"]
                               for r in s["per_task"][t].values() if "batch_size" in r})

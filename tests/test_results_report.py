@@ -332,7 +332,24 @@ def test_merged_baseline_runtimes_use_the_bcp_evaluations_t_infer(tmp_path):
     assert rows["fixed-50"]["runtime_s"] == pytest.approx(180.0 * 0.02 + 4.0 * 0.01)  # the BCP file's own row
     md = str(tmp_path / "RESULTS.md")
     assert main_result.main(["--root", root, "--baselines-root", baselines, "--results-md", md]) == 0
-    assert "recomputed at the t_infer above" in report.read_section(md, "main_result")
+    section = report.read_section(md, "main_result")
+    assert "recomputed at their task's t_infer above" in section
+    assert "measured t_infer 10.0 ms per call" in section  # one task: its own call time
+
+
+def test_tasks_with_different_t_infer_are_each_named_above_the_table(tmp_path):
+    """Each task's rows use the t_infer its own evaluation measured: the text above the table names
+    each, not a mean over tasks that no row was computed with."""
+    root = str(tmp_path / "main")
+    fixed = np.arange(20) % 2
+    for task, t_infer in (("a", 0.01), ("b", 0.04)):
+        _write(root, task, "clean", [_row("fixed-50", "fixed", fixed, 4.0, t_infer=t_infer),
+                                     _row("bcp (step 300)", "bcp", fixed, 4.1, t_infer=t_infer)], t_infer=t_infer)
+    md = str(tmp_path / "RESULTS.md")
+    assert main_result.main(["--root", root, "--results-md", md]) == 0
+    section = report.read_section(md, "main_result")
+    assert "(each task's rows use their own): a 10.0 ms, b 40.0 ms" in section
+    assert "25.0 ms" not in section
 
 
 def test_merged_baselines_of_another_batch_size_are_named_next_to_the_table(tmp_path):
