@@ -52,12 +52,15 @@ def main(argv=None) -> int:
     for attempt in range(1, args.tries + 1):
         start = time.time()
         try:
-            subprocess.run([sys.executable, "-c", code], check=True, timeout=args.timeout,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            outcome = f"finished in {time.time() - start:.1f}s"
+            child = subprocess.run([sys.executable, "-c", code], timeout=args.timeout,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         except subprocess.TimeoutExpired:
             hung += 1
             outcome = f"hung (killed after {args.timeout:.0f}s)"
+        else:
+            if child.returncode != 0:  # a crash is not a hang: show why instead of counting it
+                sys.exit(f"try {attempt}: the child exited with {child.returncode}:\n{child.stderr[-2000:]}")
+            outcome = f"finished in {time.time() - start:.1f}s"
         print(f"try {attempt}/{args.tries}: {outcome}", flush=True)
     print(f"{hung} of {args.tries} tries hung (size {args.size}, batch {args.batch})")
     return 1 if hung else 0
