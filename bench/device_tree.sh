@@ -2,14 +2,17 @@
 # Keeps what travels to the device under its 64 MiB a call. The committed run archives
 # (docs/results/runs/*/run.tar.gz, the resume points of unfinished runs, 18 MB each) are tracked
 # files, so they would all travel: `out` moves them to ../bcp_stash/ and copies the runs named
-# into .gpucarry/ (where bench/gpu_experiment.sh looks first); `in` moves them back.
+# into .gpucarry/ (where bench/gpu_experiment.sh looks first); `in` moves them back. Figures and
+# checks no device call reads (docs/media, docs/results/{curves,synthetic,checks}: 6.5 MB) go to
+# ../bcp_stash/tree/ with them, so a fresh call's tree, .gpusite and one archive fit.
 #   bash bench/device_tree.sh out [NAME ...]   before the device calls; prints what would travel
 #   bash bench/device_tree.sh in               after them, before any commit (else git sees them deleted)
-# Out, a call holds the tree (about 18 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
+# Out, a call holds the tree (about 23 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
 # one archive on a fresh machine; on a warm one (/tmp/site there) two archives and no .gpusite.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 stash=../bcp_stash
+idle_dirs="docs/media docs/results/curves docs/results/synthetic docs/results/checks"
 case "${1:-}" in
   out)
     shift
@@ -25,6 +28,11 @@ case "${1:-}" in
       name=$(basename "$(dirname "$archive")")
       mv "$archive" "$stash/$name.run.tar.gz"
     done
+    for dir in $idle_dirs; do
+      [ -d "$dir" ] || continue
+      mkdir -p "$stash/tree/$(dirname "$dir")"
+      mv "$dir" "$stash/tree/$dir"
+    done
     echo "tree that travels (tracked and untracked, not ignored): $(git ls-files -co --exclude-standard -z | du -cb --files0-from=- 2>/dev/null | tail -n 1 | cut -f1) bytes"
     for dir in .gpusite .whl .gpucarry; do
       [ -d "$dir" ] && echo "  $dir (if carried): $(du -sb "$dir" | cut -f1) bytes"
@@ -38,7 +46,13 @@ case "${1:-}" in
       mkdir -p "docs/results/runs/$name"
       mv "$file" "docs/results/runs/$name/run.tar.gz"
     done
-    git status --short docs/results/runs
+    for dir in $idle_dirs; do
+      [ -d "$stash/tree/$dir" ] || continue
+      [ -e "$dir" ] && { echo "$dir is here and in $stash/tree: left both, merge by hand" >&2; continue; }
+      mv "$stash/tree/$dir" "$dir"
+    done
+    [ -d "$stash/tree" ] && find "$stash/tree" -type d -empty -delete
+    git status --short docs
     ;;
   *)
     echo "usage: bash bench/device_tree.sh out [NAME ...] | in" >&2; exit 2 ;;
