@@ -233,8 +233,18 @@ def cmd_bcp(args) -> int:
                f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}, {cfg.seeds} seed(s), "
                f"{len(jax.devices())} device(s); compiling the train step (rollout + update in one jit) ...")
     bar = tqdm(total=cfg.optim.train_steps, desc="BCP", unit="step", dynamic_ncols=True)
+    first_step_seen = False
 
     def progress(step, row):
+        nonlocal first_step_seen
+        if not first_step_seen:
+            # count the rate (and so the ETA) from this process's first step on: from step 0 a
+            # resumed run's bar spreads this process's time over the resumed steps too and reads
+            # low (session 37: "2.11s/step" where the steps took 2.7 s), and a fresh run's counts
+            # the first step's compile
+            first_step_seen = True
+            bar.reset(total=cfg.optim.train_steps)
+            bar.initial = step
         bar.n = step
         bar.set_postfix(SR=f"{row['charts/success_rate']:.2f}", ref=f"{row['charts/reference_success_rate']:.2f}",
                         calls=f"{row['charts/calls']:.1f}", E=f"{row['charts/mean_horizon']:.1f}",
