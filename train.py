@@ -57,6 +57,26 @@ def _plot_loss(history: list[dict], path: str, title: str) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _step_bar(total: int, desc: str):
+    """A tqdm bar for a training loop that reports its step through a callback, and that callback
+    (`show(step, **postfix)`). The rate (and so the ETA) counts from the first step this process
+    reports: from step 0, a resumed run's bar spreads this process's time over the resumed steps
+    too and reads low (session 37: "2.11s/step" where the steps took 2.7 s), and a fresh run's
+    counts the first step's compile."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="step", dynamic_ncols=True)
+
+    def show(step: int, **postfix) -> None:
+        if bar.n == 0:  # the first report: steps count from 1
+            bar.reset(total=total)
+            bar.initial = step
+        bar.n = step
+        bar.set_postfix(**postfix)  # refreshes the bar
+
+    return bar, show
+
+
 def _ensure_demos(cfg, log):
     """Load demos for cfg.demos.tasks in every setting of cfg.demos.settings (one ``DemoSet``
     mixing them), collecting whatever is missing first."""
@@ -115,12 +135,10 @@ def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.
     demos = _ensure_demos(cfg, tqdm.write)
     tqdm.write(f"demos: {demos.actions.shape[0]} pairs {demos.pairs_per_setting()}, tasks {demos.manifest['loaded_tasks']}, "
                f"batch shares {dict(zip(cfg.demos.settings, cfg.demos.weights()))} ({time.time() - t0:.0f}s)")
-    bar = tqdm(total=cfg.optim.steps, desc=f"BC {cfg.model.kind}", unit="step", dynamic_ncols=True)
+    bar, show = _step_bar(cfg.optim.steps, f"BC {cfg.model.kind}")
 
     def progress(step, metrics):
-        bar.n = step
-        bar.set_postfix(loss=f"{metrics['loss']:.4f}", gnorm=f"{metrics['grad_norm']:.2f}")
-        bar.refresh()
+        show(step, loss=f"{metrics['loss']:.4f}", gnorm=f"{metrics['grad_norm']:.2f}")
 
     deadline = None if time_limit is None else START_TIME + time_limit
     result = train_base(cfg, demos, progress, deadline=deadline)
@@ -232,24 +250,11 @@ def cmd_bcp(args) -> int:
                f"{cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size} = {episodes} episodes per step, "
                f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}, {cfg.seeds} seed(s), "
                f"{len(jax.devices())} device(s); compiling the train step (rollout + update in one jit) ...")
-    bar = tqdm(total=cfg.optim.train_steps, desc="BCP", unit="step", dynamic_ncols=True)
-    first_step_seen = False
+    bar, show = _step_bar(cfg.optim.train_steps, "BCP")
 
     def progress(step, row):
-        nonlocal first_step_seen
-        if not first_step_seen:
-            # count the rate (and so the ETA) from this process's first step on: from step 0 a
-            # resumed run's bar spreads this process's time over the resumed steps too and reads
-            # low (session 37: "2.11s/step" where the steps took 2.7 s), and a fresh run's counts
-            # the first step's compile
-            first_step_seen = True
-            bar.reset(total=cfg.optim.train_steps)
-            bar.initial = step
-        bar.n = step
-        bar.set_postfix(SR=f"{row['charts/success_rate']:.2f}", ref=f"{row['charts/reference_success_rate']:.2f}",
-                        calls=f"{row['charts/calls']:.1f}", E=f"{row['charts/mean_horizon']:.1f}",
-                        s=f"{row['seconds']:.1f}")
-        bar.refresh()
+        show(step, SR=f"{row['charts/success_rate']:.2f}", ref=f"{row['charts/reference_success_rate']:.2f}",
+             calls=f"{row['charts/calls']:.1f}", E=f"{row['charts/mean_horizon']:.1f}", s=f"{row['seconds']:.1f}")
 
     result = train(cfg, env, policy, progress, log=tqdm.write, time_limit=args.time_limit, archive=args.archive,
                    base_manifest=read_policy_manifest(base_path), start_time=START_TIME)
