@@ -422,9 +422,9 @@ def render_task(env, policy, strategies, candidates, keys, cfg: EvalConfig, task
 def evaluate(command: str, cfg: EvalConfig) -> dict:
     """Runs `compare` or `sweep` for `cfg` and writes results.json, table.md, plots (and videos);
     returns the results."""
-    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    avoid_cpu_lapack_deadlock(cfg.setting == "randomized")  # before the first computation
+    avoid_cpu_lapack_deadlock(deadlock_possible(cfg.setting, cfg.batch_size))  # before the first computation
     if command == "sweep" and cfg.render.episodes:
         raise ConfigError(f"render.episodes={cfg.render.episodes}: videos are made by `eval.py compare` only")
     if command == "compare" and cfg.render.episodes:

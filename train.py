@@ -29,7 +29,7 @@ import sys
 import time
 from typing import Sequence
 
-from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
 START_TIME = time.time()  # --time-limit counts from the process start (imports and compiles included)
 
@@ -229,7 +229,8 @@ def cmd_bcp(args) -> int:
                   "minutes on a 2-core CPU); for the paper's config anyway: python train.py --config "
                   "configs/default.toml", flush=True)
     cfg = load_config(BCPConfig, config_path, args.overrides)  # validated before anything compiles
-    avoid_cpu_lapack_deadlock(cfg.setting == "randomized")
+    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
+    avoid_cpu_lapack_deadlock(deadlock_possible(cfg.setting, episodes))  # one batch of `episodes` envs
     from tqdm import tqdm
 
     import envs_mjx  # after the first line: mujoco prints on import
@@ -245,7 +246,6 @@ def cmd_bcp(args) -> int:
     t0 = time.time()
     policy, base_path = _ensure_base_policy(cfg, tqdm.write)
     env = envs_mjx.make(cfg.task, cfg.setting, **({"episode_length": cfg.episode_length} if cfg.episode_length else {}))
-    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
     tqdm.write(f"BCP on {cfg.task} ({cfg.setting}): {cfg.grpo.rollout_epochs} rollout epochs x "
                f"{cfg.grpo.instances_per_step} instances x G={cfg.grpo.group_size} = {episodes} episodes per step, "
                f"candidates {list(cfg.horizons.candidates)}, head {cfg.head.kind}, {cfg.seeds} seed(s), "

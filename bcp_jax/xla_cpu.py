@@ -7,8 +7,9 @@ large batch into chunks, queues them on the same XLA:CPU thread pool and waits f
 (``jax::ParallelBatchMap`` -> ``absl::BlockingCounter::Wait``). When XLA runs several such calls
 at once, each holds a pool thread while waiting for chunks no free thread can run. It needs big
 enough factorisations: the randomized setting's distractor cubes double ``nv`` (12 -> 24) and its
-per-env mass/friction lets the calls run concurrently; batch 64 hangs on 2 cores, 32 does not; the
-clean setting has never hung. A pure-JAX reproducer (no MJX): several independent
+per-env mass/friction lets the calls run concurrently; batch 64 hangs on 2 cores, 32 does not. The
+clean setting hangs too at a large enough batch: the paper config's 1024 envs per training step
+(ACT base, press_buttons; the same stacks) on 2 cores, where 256 envs run. A pure-JAX reproducer (no MJX): several independent
 ``jax.scipy.linalg.cho_factor`` calls on ``(256, 24, 24)`` batches in one jit. A public write-up
 of the same stack (PyAutoLabs/PyAutoHeart) reports the parallel path off in open-source jaxlib
 >= 0.11.1.
@@ -24,6 +25,8 @@ import os
 import warnings
 
 ENV = "PJRT_NPROC"
+SAFE_CLEAN_BATCH = 256
+"""The largest clean-setting batch seen to run on 2 cores with the full pool (1024 hung)."""
 
 
 def _affected_jaxlib() -> bool:
@@ -33,8 +36,14 @@ def _affected_jaxlib() -> bool:
     return (0, 10, 0) <= version < (0, 11, 1)
 
 
+def deadlock_possible(setting: str, batch: int) -> bool:
+    """Whether a rollout of ``batch`` envs in ``setting`` can hit the deadlock: any randomized batch
+    (64 hung), or a clean batch above ``SAFE_CLEAN_BATCH``."""
+    return setting == "randomized" or batch > SAFE_CLEAN_BATCH
+
+
 def avoid_cpu_lapack_deadlock(needed: bool = True) -> bool:
-    """Give XLA:CPU one pool thread when ``needed`` (a randomized-setting rollout will run) and
+    """Give XLA:CPU one pool thread when ``needed`` (``deadlock_possible`` for the rollouts to run) and
     this jaxlib has the deadlock; call before the first computation. A ``PJRT_NPROC`` the user
     set is kept. Returns True when the workaround is (now) in effect.
     """

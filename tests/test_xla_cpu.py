@@ -67,3 +67,11 @@ def test_concurrent_batched_cholesky_finishes_with_workaround():
         pytest.fail("concurrent batched Cholesky did not finish in 300 s with the workaround")
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().endswith("ok")
+
+
+def test_deadlock_possible_for_randomized_and_large_clean_batches():
+    from bcp_jax.xla_cpu import SAFE_CLEAN_BATCH, deadlock_possible
+
+    assert deadlock_possible("randomized", 16)
+    assert not deadlock_possible("clean", SAFE_CLEAN_BATCH)
+    assert deadlock_possible("clean", 1024)  # the paper config's training batch: hung on 2 cores
