@@ -8,8 +8,10 @@ large batch into chunks, queues them on the same XLA:CPU thread pool and waits f
 at once, each holds a pool thread while waiting for chunks no free thread can run. It needs big
 enough factorisations: the randomized setting's distractor cubes double ``nv`` (12 -> 24) and its
 per-env mass/friction lets the calls run concurrently; batch 64 hangs on 2 cores, 32 does not. The
-clean setting hangs too at a large enough batch: the paper config's 1024 envs per training step
-(ACT base, press_buttons; the same stacks) on 2 cores, where 256 envs run. A pure-JAX reproducer (no MJX): several independent
+clean setting hangs too at a large enough batch, on 2 cores: stack_blocks (the most bodies) at 128
+envs in a train step and 200 in an evaluation batch, where 96 and 50 run; the paper config's 1024
+envs per training step on press_buttons (ACT base; the same stacks), where 256 run. Every other
+task trained at 128, and hang_ring, press_buttons and put_in_basket evaluated at 200. A pure-JAX reproducer (no MJX): several independent
 ``jax.scipy.linalg.cho_factor`` calls on ``(256, 24, 24)`` batches in one jit. A public write-up
 of the same stack (PyAutoLabs/PyAutoHeart) reports the parallel path off in open-source jaxlib
 >= 0.11.1.
@@ -25,8 +27,9 @@ import os
 import warnings
 
 ENV = "PJRT_NPROC"
-SAFE_CLEAN_BATCH = 256
-"""The largest clean-setting batch seen to run on 2 cores with the full pool (1024 hung)."""
+SAFE_CLEAN_BATCH = 96
+"""The largest clean-setting batch seen to run on every task on 2 cores with the full pool
+(stack_blocks hung at 128). Above it the pool gets one thread: slower, never hung."""
 
 
 def _affected_jaxlib() -> bool:

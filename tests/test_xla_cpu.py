@@ -74,4 +74,5 @@ def test_deadlock_possible_for_randomized_and_large_clean_batches():
 
     assert deadlock_possible("randomized", 16)
     assert not deadlock_possible("clean", SAFE_CLEAN_BATCH)
+    assert deadlock_possible("clean", 128)  # stack_blocks' CPU-scale training batch: hung on 2 cores
     assert deadlock_possible("clean", 1024)  # the paper config's training batch: hung on 2 cores
