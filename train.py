@@ -230,7 +230,8 @@ def cmd_bcp(args) -> int:
                   "configs/default.toml", flush=True)
     cfg = load_config(BCPConfig, config_path, args.overrides)  # validated before anything compiles
     episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
-    avoid_cpu_lapack_deadlock(deadlock_possible(cfg.setting, episodes))  # one batch of `episodes` envs
+    # one batch of episodes x seeds envs (seeds are vmapped), before the first computation
+    avoid_cpu_lapack_deadlock(deadlock_possible(cfg.setting, episodes * cfg.seeds))
     from tqdm import tqdm
 
     import envs_mjx  # after the first line: mujoco prints on import

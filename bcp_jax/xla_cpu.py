@@ -1,4 +1,4 @@
-"""Work around a deadlock of jaxlib 0.10.x's CPU backend in randomized-setting MJX rollouts.
+"""Work around a deadlock of jaxlib 0.10.x's CPU backend in large or randomized-setting MJX rollouts.
 
 Symptom: a batched rollout never returns; the main thread waits in ``BlockUntilReady`` and every
 XLA:CPU worker is parked. Cause (gdb stacks): jaxlib 0.10's batched CPU Cholesky
@@ -11,10 +11,10 @@ per-env mass/friction lets the calls run concurrently; batch 64 hangs on 2 cores
 clean setting hangs too at a large enough batch, on 2 cores: stack_blocks (the most bodies) at 128
 envs in a train step and 200 in an evaluation batch, where 96 and 50 run; the paper config's 1024
 envs per training step on press_buttons (ACT base; the same stacks), where 256 run. Every other
-task trained at 128, and hang_ring, press_buttons and put_in_basket evaluated at 200. A pure-JAX reproducer (no MJX): several independent
-``jax.scipy.linalg.cho_factor`` calls on ``(256, 24, 24)`` batches in one jit. A public write-up
-of the same stack (PyAutoLabs/PyAutoHeart) reports the parallel path off in open-source jaxlib
->= 0.11.1.
+task trained at 128, and hang_ring, press_buttons and put_in_basket evaluated at 200. A pure-JAX
+reproducer (no MJX): several independent ``jax.scipy.linalg.cho_factor`` calls on
+``(256, 24, 24)`` batches in one jit. A public write-up of the same stack (PyAutoLabs/PyAutoHeart)
+reports the parallel path off in open-source jaxlib >= 0.11.1.
 
 Workaround: one thread in XLA:CPU's pool (``PJRT_NPROC=1``), which the pool reads when the CPU
 backend starts; same results (checked: identical rollouts), fewer cores for XLA. The often-cited
@@ -59,7 +59,7 @@ def avoid_cpu_lapack_deadlock(needed: bool = True) -> bool:
     except ImportError:  # pragma: no cover - depends on the jax version
         backends_are_initialized = None
     if backends_are_initialized is not None and backends_are_initialized():
-        warnings.warn(f"{ENV}=1 not applied: a JAX backend already started; randomized-setting rollouts on "
+        warnings.warn(f"{ENV}=1 not applied: a JAX backend already started; large or randomized-setting rollouts on "
                       f"the CPU may deadlock (bcp_jax/xla_cpu.py); set {ENV}=1 before running", RuntimeWarning,
                       stacklevel=2)
         return False
