@@ -77,6 +77,12 @@ def _step_bar(total: int, desc: str):
     return bar, show
 
 
+def _demos_may_deadlock(cfg) -> bool:
+    """Whether collecting `cfg.demos` (`demos.batch_envs` expert episodes a batch, in each of its
+    settings) can hit XLA:CPU's deadlock (bcp_jax/xla_cpu.py)."""
+    return any(deadlock_possible(setting, cfg.demos.batch_envs) for setting in cfg.demos.settings)
+
+
 def _ensure_demos(cfg, log):
     """Load demos for cfg.demos.tasks in every setting of cfg.demos.settings (one ``DemoSet``
     mixing them), collecting whatever is missing first."""
@@ -106,7 +112,7 @@ def cmd_demos(args) -> int:
     from bcp_jax.base.config import load_base_config
 
     cfg = load_base_config(args.config, args.overrides)
-    avoid_cpu_lapack_deadlock("randomized" in cfg.demos.settings)  # before the first computation
+    avoid_cpu_lapack_deadlock(_demos_may_deadlock(cfg))  # before the first computation
     if args.relabel_from:
         from bcp_jax.base.demos import relabel_demos
 
@@ -130,7 +136,7 @@ def train_and_export_base(overrides: Sequence[str], config: str = "configs/base.
     from bcp_jax.base.trainer import export_trained, train_base
 
     cfg = load_base_config(config, overrides)  # validated before anything compiles
-    avoid_cpu_lapack_deadlock("randomized" in cfg.demos.settings)
+    avoid_cpu_lapack_deadlock(_demos_may_deadlock(cfg))
     t0 = time.time()
     demos = _ensure_demos(cfg, tqdm.write)
     tqdm.write(f"demos: {demos.actions.shape[0]} pairs {demos.pairs_per_setting()}, tasks {demos.manifest['loaded_tasks']}, "

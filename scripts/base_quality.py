@@ -72,9 +72,10 @@ def main(argv=None) -> int:
                          "a killed task is reported as failed, the others are still merged")
     ap.add_argument("--from-json", default="", help="only re-render the tables and the plot of this results JSON")
     args = ap.parse_args(argv)
-    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    avoid_cpu_lapack_deadlock("randomized" in args.settings or "randomized" in args.phase_settings)
+    # run_batched pads every batch (quality rows and phase sweep) to --batch
+    avoid_cpu_lapack_deadlock(any(deadlock_possible(s, args.batch) for s in {*args.settings, *args.phase_settings}))
     if args.from_json:
         with open(args.from_json) as f:
             results = json.load(f)

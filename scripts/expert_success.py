@@ -33,9 +33,10 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
-    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
+    # before the first computation; the batch below is min(--batch-size, --episodes)
+    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, min(args.batch_size, args.episodes)))
     rows = {}
     print(f"| task | success % | 95% Wilson | episodes | mean steps |\n|---|---|---|---|---|")
     for task in args.tasks.split(","):

@@ -39,9 +39,10 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="", help="JSON file for all numbers")
     args = p.parse_args(argv)
-    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
+    # before the first computation; run_batched pads every batch to --batch-size
+    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, args.batch_size))
 
     E = args.max_phase
     phases = list(range(args.phase_step, E + 1, args.phase_step))

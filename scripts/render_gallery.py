@@ -173,9 +173,10 @@ def main(argv=None):
     p.add_argument("--mp4", action="store_true", help="also write full-rate MP4s")
     args = p.parse_args(argv)
 
-    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock
+    from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    avoid_cpu_lapack_deadlock(args.setting == "randomized")  # before the first computation
+    # before the first computation; the recorder runs fixed-50 and the best phase on each searched instance
+    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, 2 * max(args.search, 1)))
 
     import jax
 

@@ -76,3 +76,15 @@ def test_deadlock_possible_for_randomized_and_large_clean_batches():
     assert not deadlock_possible("clean", SAFE_CLEAN_BATCH)
     assert deadlock_possible("clean", 128)  # stack_blocks' CPU-scale training batch: hung on 2 cores
     assert deadlock_possible("clean", 1024)  # the paper config's training batch: hung on 2 cores
+
+
+def test_demo_collection_counts_its_batch_and_every_setting():
+    import train
+    from bcp_jax.base.config import load_base_config
+
+    clean = load_base_config("configs/base.toml", ["demos.settings=[\"clean\"]", "demos.batch_envs=64"])
+    assert not train._demos_may_deadlock(clean)
+    large = load_base_config("configs/base.toml", ["demos.settings=[\"clean\"]", "demos.batch_envs=128"])
+    assert train._demos_may_deadlock(large)  # the clean setting hangs at large batches too
+    both = load_base_config("configs/base.toml", ["demos.settings=[\"clean\", \"randomized\"]", "demos.batch_envs=16"])
+    assert train._demos_may_deadlock(both)
