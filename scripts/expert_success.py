@@ -35,8 +35,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
-    # before the first computation; the batch below is min(--batch-size, --episodes)
-    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, min(args.batch_size, args.episodes)))
+    batch = min(args.batch_size, args.episodes)  # every rollout below runs this many envs at once
+    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, batch))  # before the first computation
     rows = {}
     print(f"| task | success % | 95% Wilson | episodes | mean steps |\n|---|---|---|---|---|")
     for task in args.tasks.split(","):
@@ -46,7 +46,7 @@ def main(argv=None):
         n = args.episodes
         keys = instance_keys(args.seed, n)
         one = np.ones(n, np.int32)
-        succ, calls, steps = run_batched(fn, keys, one, one, np.full(n, args.noisy), batch_size=min(args.batch_size, n))
+        succ, calls, steps = run_batched(fn, keys, one, one, np.full(n, args.noisy), batch_size=batch)
         lo, hi = (float(x) for x in wilson(float(succ.sum()), n))
         rows[task] = {"success": float(succ.mean()), "ci": [lo, hi], "episodes": n, "seconds": time.time() - t0}
         print(f"| {task} | {100*succ.mean():.1f} | [{100*lo:.1f}, {100*hi:.1f}] | {n} | {steps.mean():.0f} |", flush=True)

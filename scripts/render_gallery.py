@@ -175,8 +175,9 @@ def main(argv=None):
 
     from bcp_jax.xla_cpu import avoid_cpu_lapack_deadlock, deadlock_possible
 
+    searched = max(args.search, 1)  # instances searched per task
     # before the first computation; the recorder runs fixed-50 and the best phase on each searched instance
-    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, 2 * max(args.search, 1)))
+    avoid_cpu_lapack_deadlock(deadlock_possible(args.setting, 2 * searched))
 
     import jax
 
@@ -199,7 +200,7 @@ def main(argv=None):
         t0 = time.time()
         env = envs_mjx.make(task, args.setting)
         phi = phases[task]
-        n = max(args.search, 1)
+        n = searched
         keys = np.asarray(jax.random.split(jax.random.PRNGKey(args.seed), n))  # phase sweep's instance keys
         K = np.concatenate([keys, keys])
         PH = np.array([CHUNK] * n + [phi] * n, np.int32)
