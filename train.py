@@ -77,10 +77,29 @@ def _step_bar(total: int, desc: str):
     return bar, show
 
 
+def _missing_demo_tasks(cfg, setting: str) -> list[str]:
+    """The tasks of cfg.demos (all of envs_mjx's if empty) that ``<demos.dir>/<setting>`` has no demos
+    of at cfg.model.horizon. Reads the manifest only, so it runs before the backend starts."""
+    import envs_mjx
+    from bcp_jax.base import demos as demos_lib
+
+    tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
+    directory = cfg.demos.setting_dir(setting)
+    man = demos_lib.read_manifest(directory)
+    if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
+        raise ValueError(f"demos in {directory} have expert_reads="
+                         f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
+                         f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
+    have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon and man.get("setting") == setting else set()
+    return [t for t in tasks if t not in have]
+
+
 def _demos_may_deadlock(cfg) -> bool:
-    """Whether collecting `cfg.demos` (`demos.batch_envs` expert episodes a batch, in each of its
-    settings) can hit XLA:CPU's deadlock (bcp_jax/xla_cpu.py)."""
-    return any(deadlock_possible(setting, cfg.demos.batch_envs) for setting in cfg.demos.settings)
+    """Whether collecting what `cfg.demos` lacks (`demos.batch_envs` expert episodes a batch, in each
+    setting with a task missing) can hit XLA:CPU's deadlock (bcp_jax/xla_cpu.py). Demos already on
+    disk need no rollout, so BC training on them keeps the whole XLA:CPU pool."""
+    return any(deadlock_possible(setting, cfg.demos.batch_envs) and _missing_demo_tasks(cfg, setting)
+               for setting in cfg.demos.settings)
 
 
 def _ensure_demos(cfg, log):
@@ -93,15 +112,9 @@ def _ensure_demos(cfg, log):
 
     tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
     for setting in cfg.demos.settings:
-        directory = cfg.demos.setting_dir(setting)
-        man = demos_lib.read_manifest(directory)
-        if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
-            raise ValueError(f"demos in {directory} have expert_reads="
-                             f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
-                             f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
-        have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon and man.get("setting") == setting else set()
-        missing = [t for t in tasks if t not in have]
+        missing = _missing_demo_tasks(cfg, setting)
         if missing:
+            directory = cfg.demos.setting_dir(setting)
             log(f"collecting {setting} demos for {missing} into {directory}")
             sub = dataclasses.replace(cfg.demos, tasks=tuple(missing), settings=(setting,), setting_weights=())
             demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)  # merges into the manifest

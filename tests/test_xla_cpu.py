@@ -78,13 +78,41 @@ def test_deadlock_possible_for_randomized_and_large_clean_batches():
     assert deadlock_possible("clean", 1024)  # the paper config's training batch: hung on 2 cores
 
 
-def test_demo_collection_counts_its_batch_and_every_setting():
+def test_demo_collection_counts_its_batch_and_every_setting(tmp_path):
     import train
     from bcp_jax.base.config import load_base_config
 
-    clean = load_base_config("configs/base.toml", ["demos.settings=[\"clean\"]", "demos.batch_envs=64"])
+    def config(*overrides):
+        return load_base_config("configs/base.toml", [f"demos.dir={tmp_path}", *overrides])
+
+    clean = config("demos.settings=[\"clean\"]", "demos.batch_envs=64")
     assert not train._demos_may_deadlock(clean)
-    large = load_base_config("configs/base.toml", ["demos.settings=[\"clean\"]", "demos.batch_envs=128"])
+    large = config("demos.settings=[\"clean\"]", "demos.batch_envs=128")
     assert train._demos_may_deadlock(large)  # the clean setting hangs at large batches too
-    both = load_base_config("configs/base.toml", ["demos.settings=[\"clean\", \"randomized\"]", "demos.batch_envs=16"])
+    both = config("demos.settings=[\"clean\", \"randomized\"]", "demos.batch_envs=16")
     assert train._demos_may_deadlock(both)
+
+
+def test_demos_on_disk_need_no_workaround(tmp_path):
+    """Only collection rolls out MJX: with every task's demos on record, BC keeps the whole pool."""
+    import json
+
+    import envs_mjx
+    import train
+    from bcp_jax.base import demos as demos_lib
+    from bcp_jax.base.config import load_base_config
+
+    cfg = load_base_config("configs/base.toml", [f"demos.dir={tmp_path}", "demos.settings=[\"randomized\"]"])
+    assert train._demos_may_deadlock(cfg)  # nothing collected yet
+    directory = cfg.demos.setting_dir("randomized")
+    os.makedirs(directory)
+    manifest = {"tasks": {t: {} for t in envs_mjx.list_tasks()[1:]}, "horizon": cfg.model.horizon,
+                "setting": "randomized", "config": {"expert_reads": cfg.demos.expert_reads}}
+    with open(os.path.join(directory, demos_lib.MANIFEST), "w") as f:
+        json.dump(manifest, f)
+    assert train._missing_demo_tasks(cfg, "randomized") == [envs_mjx.list_tasks()[0]]
+    assert train._demos_may_deadlock(cfg)  # one task is still to collect
+    manifest["tasks"][envs_mjx.list_tasks()[0]] = {}
+    with open(os.path.join(directory, demos_lib.MANIFEST), "w") as f:
+        json.dump(manifest, f)
+    assert not train._demos_may_deadlock(cfg)
