@@ -78,12 +78,10 @@ def _step_bar(total: int, desc: str):
 
 
 def _missing_demo_tasks(cfg, setting: str) -> list[str]:
-    """The tasks of cfg.demos (all of envs_mjx's if empty) that ``<demos.dir>/<setting>`` has no demos
-    of at cfg.model.horizon. Reads the manifest only, so it runs before the backend starts."""
-    import envs_mjx
+    """The tasks of cfg.demos (`task_names()`) that ``<demos.dir>/<setting>`` has no demos of at
+    cfg.model.horizon. Reads the manifest only, so it runs before the backend starts."""
     from bcp_jax.base import demos as demos_lib
 
-    tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
     directory = cfg.demos.setting_dir(setting)
     man = demos_lib.read_manifest(directory)
     if man and man.get("config", {}).get("expert_reads", "true") != cfg.demos.expert_reads:
@@ -91,7 +89,7 @@ def _missing_demo_tasks(cfg, setting: str) -> list[str]:
                          f"{man['config'].get('expert_reads', 'true')!r}, config asks for {cfg.demos.expert_reads!r}: "
                          f"pick another demos.dir (or relabel: train.py demos --relabel-from)")
     have = set(man["tasks"]) if man and man.get("horizon") == cfg.model.horizon and man.get("setting") == setting else set()
-    return [t for t in tasks if t not in have]
+    return [t for t in cfg.demos.task_names() if t not in have]
 
 
 def _demos_may_deadlock(cfg) -> bool:
@@ -107,10 +105,8 @@ def _ensure_demos(cfg, log):
     mixing them), collecting whatever is missing first."""
     import dataclasses
 
-    import envs_mjx
     from bcp_jax.base import demos as demos_lib
 
-    tasks = tuple(cfg.demos.tasks) or tuple(envs_mjx.list_tasks())
     for setting in cfg.demos.settings:
         missing = _missing_demo_tasks(cfg, setting)
         if missing:
@@ -118,7 +114,7 @@ def _ensure_demos(cfg, log):
             log(f"collecting {setting} demos for {missing} into {directory}")
             sub = dataclasses.replace(cfg.demos, tasks=tuple(missing), settings=(setting,), setting_weights=())
             demos_lib.collect_demos(sub, cfg.model.horizon, progress=log)  # merges into the manifest
-    return demos_lib.load_demo_mix(cfg.demos, tasks, horizon=cfg.model.horizon)
+    return demos_lib.load_demo_mix(cfg.demos, cfg.demos.task_names(), horizon=cfg.model.horizon)
 
 
 def cmd_demos(args) -> int:

@@ -76,6 +76,11 @@ class DemoConfig:
         import os
         return os.path.join(self.dir, setting)
 
+    def task_names(self) -> tuple[str, ...]:
+        """``tasks``, or every task of envs_mjx.list_tasks() when it is empty."""
+        import envs_mjx
+        return tuple(self.tasks) or tuple(envs_mjx.list_tasks())
+
     def weights(self) -> tuple[float, ...]:
         """The batch share of each setting (``setting_weights`` or equal shares)."""
         return tuple(self.setting_weights) or tuple(1.0 / len(self.settings) for _ in self.settings)

@@ -245,9 +245,7 @@ def collect_demos(cfg: DemoConfig, horizon: int, progress: Callable[[str], None]
     Each finished task is merged into ``<cfg.setting_dir(s)>/manifest.json`` at once (resumable),
     under an exclusive lock, so several processes may collect different tasks into one directory.
     """
-    import envs_mjx
-
-    tasks = tuple(cfg.tasks) or tuple(envs_mjx.list_tasks())
+    tasks = cfg.task_names()
     manifests = {}
     for setting in cfg.settings:
         directory = cfg.setting_dir(setting)
