@@ -7,12 +7,15 @@
 # ../bcp_stash/tree/ with them, so a fresh call's tree, .gpusite and one archive fit.
 #   bash bench/device_tree.sh out [NAME ...]   before the device calls; prints what would travel
 #   bash bench/device_tree.sh in               after them, before any commit (else git sees them deleted)
-# Out, a call holds the tree (about 23 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
-# one archive on a fresh machine; on a warm one (/tmp/site there) two archives and no .gpusite.
+# Out, a call holds the tree (about 28 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
+# one archive on a fresh machine; on a warm one (/tmp/site there) two archives and no .gpusite. An
+# archive over 20 MiB (a four- or six-layer head's: 36-57 MB) is copied as 15 MiB parts and a
+# .sha256 (bench/carry_parts.sh) to carry over several calls on one warm machine.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 stash=../bcp_stash
 idle_dirs="docs/media docs/results/curves docs/results/synthetic docs/results/checks"
+whole_max=20971520  # 20 MiB: the tree (about 28 MB), .gpusite (18 MB) and one archive fit a call
 case "${1:-}" in
   out)
     shift
@@ -21,7 +24,12 @@ case "${1:-}" in
       archive=docs/results/runs/$name/run.tar.gz
       [ -f "$archive" ] || archive=$stash/$name.run.tar.gz  # moved out by an earlier `out`
       [ -f "$archive" ] || { echo "no docs/results/runs/$name/run.tar.gz (nor $archive) to carry" >&2; exit 1; }
-      cp "$archive" ".gpucarry/$name.tar.gz"
+      # one that cannot travel beside .gpusite on a fresh call goes in parts over several calls
+      if [ "$(stat -c %s "$archive")" -gt "$whole_max" ]; then
+        bash bench/carry_parts.sh split "$archive" "$name"
+      else
+        rm -f ".gpucarry/$name.tar.gz".*; cp "$archive" ".gpucarry/$name.tar.gz"
+      fi
     done
     for archive in docs/results/runs/*/run.tar.gz; do
       [ -f "$archive" ] || continue

@@ -4,8 +4,9 @@
 # strategy in both settings (eval.py compare, EPISODES instances, eval seed 1000: not the
 # training instances, whose keys come from the run seed's key chain).
 #   bash bench/gpu_experiment.sh NAME TASK TRAIN_LIMIT_S [train.py overrides...]
-# Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back), else from
-# docs/results/runs/NAME/run.tar.gz (committed when a session ends with the run unfinished). Brings back:
+# Resumes from .gpucarry/NAME.tar.gz (the archive a previous sitting brought back, whole or in the
+# parts of bench/carry_parts.sh), else from docs/results/runs/NAME/run.tar.gz (committed when a
+# session ends with the run unfinished). Brings back:
 #   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint); over
 #                          15 MiB it comes back as NAME.tar.gz.part00, .part01, ... (the device returns
 #                          files of at most 16 MiB): `cat NAME.tar.gz.part* > .gpucarry/NAME.tar.gz`
@@ -43,9 +44,8 @@ split_archive() {
 # docs/results/runs/NAME/run.tar.gz is the committed resume point of a run a session left unfinished
 resume=()
 if [ ! -f "runs/$name/bcp_manifest.json" ]; then
-  if ls ".gpucarry/$name.tar.gz.part"* >/dev/null 2>&1; then
-    cat ".gpucarry/$name.tar.gz.part"* > ".gpucarry/$name.tar.gz"
-  fi
+  # an archive too large for one call comes in parts over several calls (bench/carry_parts.sh)
+  bash bench/carry_parts.sh join "$name" || exit $?
   for archive in ".gpucarry/$name.tar.gz" "docs/results/runs/$name/run.tar.gz"; do
     if [ -f "$archive" ]; then resume=(--resume-from "$archive"); break; fi
   done
