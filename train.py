@@ -221,9 +221,38 @@ def has_accelerator() -> bool:
     return jax.default_backend() != "cpu"
 
 
+def _bcp_may_deadlock(cfg) -> bool:
+    """Whether cfg's rollouts (one batch of episodes x seeds envs: seeds are vmapped) can hit
+    XLA:CPU's deadlock (bcp_jax/xla_cpu.py)."""
+    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
+    return deadlock_possible(cfg.setting, episodes * cfg.seeds)
+
+
+def _bcp_config(args):
+    """The BCPConfig `train.py bcp` runs (validated before anything compiles), with XLA:CPU's
+    one-thread workaround applied, when its rollouts need it, before the first computation.
+    Without --config the file depends on the backend (configs/default.toml with an accelerator,
+    else configs/cpu.toml), and asking for the backend starts it: so the workaround is decided for
+    the CPU fallback first (with an accelerator it narrows only the host's XLA:CPU pool)."""
+    from bcp_jax.config import BCPConfig, load_config
+
+    if args.config is not None:
+        cfg = load_config(BCPConfig, args.config, args.overrides)
+        avoid_cpu_lapack_deadlock(_bcp_may_deadlock(cfg))
+        return cfg
+    cpu_cfg = load_config(BCPConfig, "configs/cpu.toml", args.overrides)
+    avoid_cpu_lapack_deadlock(_bcp_may_deadlock(cpu_cfg))
+    if has_accelerator():  # its rollouts run there, not on XLA:CPU
+        return load_config(BCPConfig, "configs/default.toml", args.overrides)
+    print("train.py: no accelerator found, so this runs configs/cpu.toml (16 envs, 10 steps, about 15 "
+          "minutes on a 2-core CPU); for the paper's config anyway: python train.py --config "
+          "configs/default.toml", flush=True)
+    return cpu_cfg
+
+
 def cmd_bcp(args) -> int:
     """Train the BCP head with GRPO on a frozen base policy (resumes from <out_dir>/checkpoints)."""
-    from bcp_jax.config import BCPConfig, ConfigError, describe_config, load_config
+    from bcp_jax.config import BCPConfig, ConfigError, describe_config
 
     if args.show_config:
         print(describe_config(BCPConfig))
@@ -234,19 +263,8 @@ def cmd_bcp(args) -> int:
         jax.distributed.initialize()
     import jax
 
-    config_path = args.config
-    if config_path is None:
-        if has_accelerator():
-            config_path = "configs/default.toml"
-        else:
-            config_path = "configs/cpu.toml"
-            print("train.py: no accelerator found, so this runs configs/cpu.toml (16 envs, 10 steps, about 15 "
-                  "minutes on a 2-core CPU); for the paper's config anyway: python train.py --config "
-                  "configs/default.toml", flush=True)
-    cfg = load_config(BCPConfig, config_path, args.overrides)  # validated before anything compiles
+    cfg = _bcp_config(args)
     episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
-    # one batch of episodes x seeds envs (seeds are vmapped), before the first computation
-    avoid_cpu_lapack_deadlock(deadlock_possible(cfg.setting, episodes * cfg.seeds))
     from tqdm import tqdm
 
     import envs_mjx  # after the first line: mujoco prints on import

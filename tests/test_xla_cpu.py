@@ -116,3 +116,25 @@ def test_demos_on_disk_need_no_workaround(tmp_path):
     with open(os.path.join(directory, demos_lib.MANIFEST), "w") as f:
         json.dump(manifest, f)
     assert not train._demos_may_deadlock(cfg)
+
+
+# `train.py` without --config picks its file by the backend (has_accelerator starts one), so the
+# workaround for the CPU fallback must be decided before that: here a randomized-setting run on the
+# CPU, whose rollouts can deadlock, must get it without the "already started" warning.
+NO_CONFIG = """
+import os, warnings
+warnings.simplefilter("error", RuntimeWarning)  # a refused workaround warns
+import train
+from bcp_jax.xla_cpu import ENV, _affected_jaxlib
+cfg = train._bcp_config(train.build_parser().parse_args(["bcp", "setting=randomized"]))
+assert cfg.setting == "randomized"
+assert os.environ.get(ENV) == ("1" if _affected_jaxlib() else None), os.environ.get(ENV)
+assert train.has_accelerator() or cfg.grpo.instances_per_step == 2  # configs/cpu.toml on the CPU
+print("ok")
+"""
+
+
+def test_train_without_config_applies_the_workaround_before_the_backend():
+    out = _run(NO_CONFIG)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
