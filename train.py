@@ -224,8 +224,7 @@ def has_accelerator() -> bool:
 def _bcp_may_deadlock(cfg) -> bool:
     """Whether cfg's rollouts (one batch of episodes x seeds envs: seeds are vmapped) can hit
     XLA:CPU's deadlock (bcp_jax/xla_cpu.py)."""
-    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
-    return deadlock_possible(cfg.setting, episodes * cfg.seeds)
+    return deadlock_possible(cfg.setting, cfg.grpo.episodes_per_step() * cfg.seeds)
 
 
 def _bcp_config(args):
@@ -264,7 +263,7 @@ def cmd_bcp(args) -> int:
     import jax
 
     cfg = _bcp_config(args)
-    episodes = cfg.grpo.rollout_epochs * cfg.grpo.instances_per_step * cfg.grpo.group_size
+    episodes = cfg.grpo.episodes_per_step()
     from tqdm import tqdm
 
     import envs_mjx  # after the first line: mujoco prints on import

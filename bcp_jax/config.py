@@ -119,6 +119,10 @@ class GRPOConfig:
     rollout_epochs: int = 4
     """Paper: 4; each step collects rollout_epochs x instances_per_step x G episodes."""
 
+    def episodes_per_step(self) -> int:
+        """rollout_epochs x instances_per_step x G: the episodes one GRPO step rolls out."""
+        return self.rollout_epochs * self.instances_per_step * self.group_size
+
     def validate(self, prefix: str = "grpo") -> None:
         check_range(f"{prefix}.group_size", self.group_size, low=2)
         check_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
