@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # A run archive too large for one device call's carry (64 MiB a call, the tree and .gpusite
-# included: a four- or six-layer head's archive is 36-57 MB) travels in parts over several calls.
+# included; a four-layer head's archive is 36 MB, a six-layer one's an estimated 54 MB) travels in
+# parts over several calls.
 #   bash bench/carry_parts.sh split ARCHIVE NAME   here: .gpucarry/NAME.tar.gz.partNN (PART_BYTES,
 #                                                  15 MiB) and .gpucarry/NAME.tar.gz.sha256 (its hash
 #                                                  and part count); bench/device_tree.sh out calls it
