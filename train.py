@@ -233,20 +233,22 @@ def _bcp_config(args):
     Without --config the file depends on the backend (configs/default.toml with an accelerator,
     else configs/cpu.toml), and asking for the backend starts it: so the workaround is decided for
     the CPU fallback first (with an accelerator it narrows only the host's XLA:CPU pool)."""
-    from bcp_jax.config import BCPConfig, load_config
+    from bcp_jax.config import BCPConfig, ConfigError, load_config
 
     if args.config is not None:
         cfg = load_config(BCPConfig, args.config, args.overrides)
         avoid_cpu_lapack_deadlock(_bcp_may_deadlock(cfg))
         return cfg
-    cpu_cfg = load_config(BCPConfig, "configs/cpu.toml", args.overrides)
-    avoid_cpu_lapack_deadlock(_bcp_may_deadlock(cpu_cfg))
+    try:
+        avoid_cpu_lapack_deadlock(_bcp_may_deadlock(load_config(BCPConfig, "configs/cpu.toml", args.overrides)))
+    except ConfigError:
+        pass  # a bad override: the load below reports it, after saying which file runs
     if has_accelerator():  # its rollouts run there, not on XLA:CPU
         return load_config(BCPConfig, "configs/default.toml", args.overrides)
     print("train.py: no accelerator found, so this runs configs/cpu.toml (16 envs, 10 steps, about 15 "
           "minutes on a 2-core CPU); for the paper's config anyway: python train.py --config "
           "configs/default.toml", flush=True)
-    return cpu_cfg
+    return load_config(BCPConfig, "configs/cpu.toml", args.overrides)
 
 
 def cmd_bcp(args) -> int:
