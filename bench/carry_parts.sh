@@ -6,9 +6,10 @@
 #                                                  15 MiB) and .gpucarry/NAME.tar.gz.sha256 (its hash
 #                                                  and part count); bench/device_tree.sh out calls it
 #   bash bench/carry_parts.sh join NAME            there (bench/gpu_experiment.sh calls it): keeps each
-#                                                  call's carried parts in CARRY_DIR (/tmp/carry, which a
+#                                                  call's parts of a split in CARRY_DIR (/tmp/carry, which a
 #                                                  warm machine keeps between calls) and, once all have
-#                                                  come and the hash matches, writes .gpucarry/NAME.tar.gz
+#                                                  come and the hash matches, writes .gpucarry/NAME.tar.gz;
+#                                                  parts without a .sha256 are joined as they came
 # join exits 0 when the archive is ready or NAME came whole (or not at all), 3 while parts are
 # missing (it names them), so that a partial archive is never resumed from.
 set -uo pipefail
@@ -33,12 +34,16 @@ case "${1:-}" in
     if [ -f "$sum" ] && ! cmp -s "$sum" "$keep/$name.tar.gz.sha256"; then
       rm -f "$keep/$name.tar.gz.part"*; cp "$sum" "$keep/"
     fi
-    if ls ".gpucarry/$name.tar.gz.part"* >/dev/null 2>&1; then cp ".gpucarry/$name.tar.gz.part"* "$keep/"; fi
-    ls "$keep/$name.tar.gz.part"* >/dev/null 2>&1 || exit 0  # came whole, or not at all
     if [ ! -f "$keep/$name.tar.gz.sha256" ]; then
-      # parts without a hash (joined as they are): the archive's own checks catch a truncated one
-      cat "$keep/$name.tar.gz.part"* > ".gpucarry/$name.tar.gz"; exit 0
+      # no split of ours: parts (if any) all came in this call, as a returned archive's do; joined
+      # as they are, not kept (kept, they would later overwrite an archive carried whole), and the
+      # archive's own checks catch a truncated one
+      if ls ".gpucarry/$name.tar.gz.part"* >/dev/null 2>&1; then
+        cat ".gpucarry/$name.tar.gz.part"* > ".gpucarry/$name.tar.gz"
+      fi
+      exit 0
     fi
+    if ls ".gpucarry/$name.tar.gz.part"* >/dev/null 2>&1; then cp ".gpucarry/$name.tar.gz.part"* "$keep/"; fi
     read -r want count < "$keep/$name.tar.gz.sha256"
     missing=()
     for ((i = 0; i < count; i++)); do

@@ -83,3 +83,18 @@ def test_an_archive_carried_whole_is_left_alone(tmp_path):
     (tmp_path / ".gpucarry" / "abl_y.tar.gz").write_bytes(b"whole")
     assert carry(tmp_path, "join", "abl_y").returncode == 0
     assert (tmp_path / ".gpucarry" / "abl_y.tar.gz").read_bytes() == b"whole"
+
+
+def test_parts_without_a_hash_are_joined_and_not_kept(tmp_path):
+    """Parts that came all at once (an archive brought back and carried as it came) are joined as
+    before; kept, they would overwrite an archive carried whole in a later call."""
+    (tmp_path / ".gpucarry").mkdir()
+    (tmp_path / ".gpucarry" / "abl_z.tar.gz.part00").write_bytes(b"old-")
+    (tmp_path / ".gpucarry" / "abl_z.tar.gz.part01").write_bytes(b"run")
+    assert carry(tmp_path, "join", "abl_z").returncode == 0
+    assert (tmp_path / ".gpucarry" / "abl_z.tar.gz").read_bytes() == b"old-run"
+    for part in (tmp_path / ".gpucarry").glob("abl_z.tar.gz.part*"):
+        part.unlink()
+    (tmp_path / ".gpucarry" / "abl_z.tar.gz").write_bytes(b"newer run")  # a later call, carried whole
+    assert carry(tmp_path, "join", "abl_z").returncode == 0
+    assert (tmp_path / ".gpucarry" / "abl_z.tar.gz").read_bytes() == b"newer run"
