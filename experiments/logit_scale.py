@@ -1,0 +1,71 @@
+"""How large a trained head's output map is, against its sampling temperature (docs/RESULTS.md, What holds).
+
+The horizon distribution is formed from logits / T (`bcp_jax.distribution.horizon_log_probs`), and
+the logits are a linear map of the encoder's normalised CLS token (`final_norm`, then the `logits`
+layer: `bcp_jax/heads.py`). A head trained at temperature T can therefore undo T by growing that
+map by a factor T, and the distribution it samples from sees only the map divided by T. For each
+run this prints the Frobenius norm of the effective output map, diag(final_norm.scale) @
+logits.kernel, of the logits bias, the run's temperature, and both norms divided by it.
+
+Each argument is a train.py out_dir with its checkpoints, or a folder holding a committed
+`run.tar.gz` (docs/results/runs/NAME), unpacked to a temporary folder first:
+
+    python experiments/logit_scale.py docs/results/runs/main_hang_ring docs/results/runs/abl_temperature_1_6
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bcp_jax import checkpoint  # noqa: E402
+from bcp_jax.checkpoint import RunError  # noqa: E402
+
+
+def output_scale(params) -> tuple[float, float]:
+    """(||diag(final_norm.scale) @ logits.kernel||_F, ||logits.bias||) of a head's parameters."""
+    tree = params["params"] if "params" in params else params
+    kernel = np.asarray(tree["logits"]["kernel"])  # (width, num_logits)
+    bias = np.asarray(tree["logits"]["bias"])  # (num_logits,)
+    norm_scale = np.asarray(tree["final_norm"]["scale"])  # (width,)
+    return float(np.linalg.norm(norm_scale[:, None] * kernel)), float(np.linalg.norm(bias))
+
+
+def load_run(path: str, scratch: str):
+    """The head of `path`: a run folder with checkpoints/, else one with a run.tar.gz to unpack."""
+    if os.path.isdir(os.path.join(path, "checkpoints")):
+        return checkpoint.load_head(path, log=lambda text: None)
+    archive = os.path.join(path, "run.tar.gz")
+    if not os.path.isfile(archive):
+        raise RunError(f"{path}: neither a checkpoints/ folder nor a run.tar.gz (train.py out_dir or docs/results/runs/NAME)")
+    out_dir = os.path.join(scratch, os.path.basename(os.path.normpath(path)))
+    checkpoint.extract_archive(archive, out_dir)
+    return checkpoint.load_head(out_dir, log=lambda text: None)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", help="train.py out_dirs or docs/results/runs/NAME folders")
+    args = parser.parse_args(argv)
+    print("| run | step | temperature T | output map norm | bias norm | output map norm / T | bias norm / T |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    with tempfile.TemporaryDirectory() as scratch:
+        for path in args.runs:
+            try:
+                head = load_run(path, scratch)
+            except RunError as error:
+                print(f"error: {error}", file=sys.stderr)
+                return 1
+            temperature = head.config.grpo.temperature
+            kernel_norm, bias_norm = output_scale(head.params)
+            print(f"| {os.path.basename(os.path.normpath(path))} | {head.step} | {temperature:g} | {kernel_norm:.3f} | "
+                  f"{bias_norm:.3f} | {kernel_norm / temperature:.3f} | {bias_norm / temperature:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
