@@ -23,12 +23,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax import checkpoint  # noqa: E402
-from bcp_jax.checkpoint import RunError  # noqa: E402
 
 
 def output_scale(params) -> tuple[float, float]:
-    """(||diag(final_norm.scale) @ logits.kernel||_F, ||logits.bias||) of a head's parameters."""
-    tree = params["params"] if "params" in params else params
+    """(||diag(final_norm.scale) @ logits.kernel||_F, ||logits.bias||) of a head's variables
+    (`checkpoint.load_head(...).params`: {"params": {...}})."""
+    tree = params["params"]
     kernel = np.asarray(tree["logits"]["kernel"])  # (width, num_logits)
     bias = np.asarray(tree["logits"]["bias"])  # (num_logits,)
     norm_scale = np.asarray(tree["final_norm"]["scale"])  # (width,)
@@ -41,7 +41,7 @@ def load_run(path: str, scratch: str):
         return checkpoint.load_head(path, log=lambda text: None)
     archive = os.path.join(path, "run.tar.gz")
     if not os.path.isfile(archive):
-        raise RunError(f"{path}: neither a checkpoints/ folder nor a run.tar.gz (train.py out_dir or docs/results/runs/NAME)")
+        raise checkpoint.RunError(f"{path}: neither a checkpoints/ folder nor a run.tar.gz (train.py out_dir or docs/results/runs/NAME)")
     out_dir = os.path.join(scratch, os.path.basename(os.path.normpath(path)))
     checkpoint.extract_archive(archive, out_dir)
     return checkpoint.load_head(out_dir, log=lambda text: None)
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
         for path in args.runs:
             try:
                 head = load_run(path, scratch)
-            except RunError as error:
+            except checkpoint.RunError as error:
                 print(f"error: {error}", file=sys.stderr)
                 return 1
             temperature = head.config.grpo.temperature
