@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A run archive too large for one device call's carry (64 MiB a call, the tree and .gpusite
-# included; a four-layer head's archive is 36 MB, a six-layer one's an estimated 54 MB) travels in
+# included; a four-layer head's archive is 36 MB, a six-layer one's 54 MB) travels in
 # parts over several calls.
 #   bash bench/carry_parts.sh split ARCHIVE NAME   here: .gpucarry/NAME.tar.gz.partNN (PART_BYTES,
 #                                                  15 MiB) and .gpucarry/NAME.tar.gz.sha256 (its hash

@@ -9,7 +9,7 @@
 #   bash bench/device_tree.sh in               after them, before any commit (else git sees them deleted)
 # Out, a call holds the tree (about 28 MB) and its carry: .gpusite (18 MB, bench/pack_site.sh) and
 # one archive on a fresh machine; on a warm one (/tmp/site there) two archives and no .gpusite. An
-# archive over 20 MiB (a four-layer head's: 36 MB; a six-layer one's: an estimated 54 MB) is
+# archive over 20 MiB (a four-layer head's: 36 MB; a six-layer one's: 54 MB) is
 # copied as 15 MiB parts and a .sha256 (bench/carry_parts.sh) to carry over several calls on one
 # warm machine.
 set -euo pipefail

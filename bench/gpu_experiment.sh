@@ -9,7 +9,9 @@
 # session ends with the run unfinished). Brings back:
 #   $OUT/NAME.tar.gz       the run (manifest, metrics.jsonl, training.png, newest checkpoint); over
 #                          15 MiB it comes back as NAME.tar.gz.part00, .part01, ... (the device returns
-#                          files of at most 16 MiB): `cat NAME.tar.gz.part* > .gpucarry/NAME.tar.gz`
+#                          files of at most 16 MiB): `cat NAME.tar.gz.part* > .gpucarry/NAME.tar.gz`;
+#                          a call brings back at most 64 MiB in all, so a six-layer run's archive
+#                          (54 MB) cannot come back beside another run's (session 47)
 #   $OUT/NAME_eval.tar.gz  docs/results/<group>/<task>/{clean,randomized}/ (eval outputs), when evaluated
 #   $OUT/NAME.log (training); the evaluation logs are in NAME_eval.tar.gz (runs/NAME_eval_logs/)
 # Env: EPISODES (200), GROUP (main: docs/results/main; act / ablations/<name> for the others),
