@@ -440,7 +440,7 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
     import envs_mjx
     from bcp_jax import checkpoint
     from bcp_jax.base import load_policy
-    from bcp_jax.base.demos import atomic_write_bytes, atomic_write_json
+    from bcp_jax.io import atomic_write_bytes, atomic_write_json
     from bcp_jax.evaluation import measure_inference_seconds
 
     candidates = cfg.candidates

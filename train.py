@@ -40,7 +40,7 @@ def _plot_loss(history: list[dict], path: str, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bcp_jax.base.demos import atomic_write_bytes
+    from bcp_jax.io import atomic_write_bytes
     import io
 
     fig, ax = plt.subplots(figsize=(6, 3.5))

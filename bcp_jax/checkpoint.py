@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from bcp_jax.base.demos import atomic_write_json
+from bcp_jax.io import atomic_write_json
 from bcp_jax.base.trainer import checkpoint_manager
 from bcp_jax.config import BCPConfig, from_dict, to_dict
 

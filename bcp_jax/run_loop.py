@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bcp_jax import checkpoint
-from bcp_jax.base.demos import atomic_write_bytes
+from bcp_jax.io import atomic_write_bytes
 from bcp_jax.config import BCPConfig
 from bcp_jax.trainer import data_mesh, make_train_step, place_state
 

@@ -122,7 +122,7 @@ def test_horizons_by_time_bins_decisions_by_start_step():
 def test_compare_writes_rows_table_and_videos(tmp_path, monkeypatch):
     # one run for the rows and the videos: a separate `--render 1` run would compile the
     # fixed-50 evaluation once more (about a minute on 2 busy cores)
-    import bcp_jax.base.demos as demos
+    import bcp_jax.io as demos
 
     saved = []  # every results.json written, in order: one per finished strategy, then the final one
     write_json = demos.atomic_write_json

@@ -37,7 +37,6 @@ Files are written to a temporary name and renamed (atomic); ``load_demos`` check
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import tempfile
@@ -50,6 +49,7 @@ import numpy as np
 
 from bcp_jax.base.config import DemoConfig
 from bcp_jax.base.protocol import OBS_KEYS
+from bcp_jax.io import atomic_write_bytes, atomic_write_json, sha256_file, versions
 
 FORMAT = "bcp_jax.demos/1"
 MANIFEST = "manifest.json"
@@ -88,41 +88,6 @@ class DemoSet(NamedTuple):
         if not np.array_equal(self.setting, np.repeat(np.arange(n), counts)):
             raise ValueError("DemoSet.setting must list each setting's pairs contiguously, in manifest order")
         return tuple((int(a), int(c)) for a, c in zip(starts, counts))
-
-
-def versions() -> dict[str, str]:
-    import flax
-    import mujoco
-    return {"jax": jax.__version__, "flax": flax.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
-
-
-def atomic_write_bytes(path: str, data: bytes) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-" + os.path.basename(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-def atomic_write_json(path: str, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
-
-
-def sha256_file(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def make_collect_fn(env, horizon: int, batch_envs: int, record_every: int, replan_every: int,

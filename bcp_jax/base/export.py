@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bcp_jax.base.demos import atomic_write_bytes, atomic_write_json, versions
+from bcp_jax.io import atomic_write_bytes, atomic_write_json, versions
 from bcp_jax.base.protocol import BasePolicy, PolicySpec, as_typed_key, check_observation, check_spec_matches
 
 FORMAT = "bcp_jax.base_policy/1"

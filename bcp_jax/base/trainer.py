@@ -20,7 +20,8 @@ import orbax.checkpoint as ocp
 
 from bcp_jax.base import bc
 from bcp_jax.base.config import BaseTrainConfig, setting_batch_counts
-from bcp_jax.base.demos import DemoSet, atomic_write_json
+from bcp_jax.base.demos import DemoSet
+from bcp_jax.io import atomic_write_json
 from bcp_jax.base.export import export_policy
 from bcp_jax.base.protocol import PolicySpec
 
