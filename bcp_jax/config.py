@@ -11,6 +11,8 @@ so other parts (base-policy training) reuse it.
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import math
 import tomllib
 import types
 import typing
@@ -189,6 +191,8 @@ class BCPConfig:
         check_range(f"{prefix}episode_length", self.episode_length, low=0)
         check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
         check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
+        check_nonempty(f"{prefix}out_dir", self.out_dir)
+        check_nonempty(f"{prefix}base_policy", self.base_policy)
         for field in ("head", "horizons", "reward", "grpo", "optim"):
             getattr(self, field).validate(f"{prefix}{field}")
 
@@ -202,13 +206,29 @@ def check_choice(key: str, value: Any, allowed: Sequence[Any]) -> None:
         raise ConfigError(f"{key}={value!r} is not allowed; allowed: {', '.join(map(repr, allowed))}")
 
 
-def check_range(key, value, low=None, high=None, low_open=False) -> None:
-    """Raise ConfigError naming ``key`` and the bound unless ``low <= value <= high`` (``low <`` with
-    ``low_open``); a bound of None is not checked."""
+def check_finite_range(key: str, value: Any, low=None, high=None, low_open: bool = False) -> None:
+    """Raise ConfigError naming ``key`` and the bound unless ``value`` is a finite number with
+    ``low <= value <= high`` (``low <`` with ``low_open``); a bound of None is not checked.
+
+    nan compares false with every bound and inf passes a lower bound, so both are refused first:
+    a range check that lets them through lets them reach the jitted step."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{key}={value!r} must be a number")
+    if not math.isfinite(value):
+        raise ConfigError(f"{key}={value!r} must be a finite number")
     if low is not None and (value <= low if low_open else value < low):
         raise ConfigError(f"{key}={value!r} must be {'>' if low_open else '>='} {low}")
     if high is not None and value > high:
         raise ConfigError(f"{key}={value!r} must be <= {high}")
+
+
+check_range = check_finite_range  # the name the section validators (and eval_config) use
+
+
+def check_nonempty(key: str, value: str) -> None:
+    """Raise ConfigError unless ``value`` is a non-blank string (a path or a name)."""
+    if not value.strip():
+        raise ConfigError(f"{key}={value!r} must not be empty")
 
 
 # ----------------------------------------------------------------------------- generic loading
@@ -272,12 +292,46 @@ def from_dict(cls: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - fields)
     if unknown:
-        raise ConfigError(
-            f"unknown config key {prefix}{unknown[0]!s}; allowed keys here: "
-            f"{', '.join(prefix + name for name in sorted(fields))}"
-        )
+        raise ConfigError(_unknown_key_message(cls, prefix, str(unknown[0])))
     kwargs = {name: _coerce(f"{prefix}{name}", value, hints[name]) for name, value in values.items()}
     return cls(**kwargs)
+
+
+def config_keys(cls, prefix: str = "") -> list[str]:
+    """Every leaf key of config dataclass `cls` as a dotted name (`optim.train_steps`)."""
+    hints = typing.get_type_hints(cls)
+    keys = []
+    for field in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[field.name]):
+            keys.extend(config_keys(hints[field.name], f"{prefix}{field.name}."))
+        else:
+            keys.append(prefix + field.name)
+    return keys
+
+
+def closest_key(wrong: str, keys: Sequence[str]) -> str | None:
+    """The known key a mistyped one most likely meant: one whose last part is the same word
+    (`train_steps` -> `optim.train_steps`), else the closest spelling (difflib), else None."""
+    leaf = wrong.split(".")[-1]
+    same_leaf = [key for key in keys if key.split(".")[-1] == leaf]
+    if same_leaf:
+        return same_leaf[0]
+    close = difflib.get_close_matches(wrong, keys, n=1, cutoff=0.6)
+    if close:
+        return close[0]
+    close = difflib.get_close_matches(leaf, [key.split(".")[-1] for key in keys], n=1, cutoff=0.7)
+    return next((key for key in keys if close and key.split(".")[-1] == close[0]), None)
+
+
+def _unknown_key_message(cls, prefix: str, wrong: str, root=None) -> str:
+    """'unknown config key X (did you mean Y?); allowed keys here: ...'; the suggestion is searched
+    over the whole config (`root`), since a key is most often put in the wrong section."""
+    fields = sorted(f.name for f in dataclasses.fields(cls))
+    keys = config_keys(root) if root is not None else [prefix + key for key in config_keys(cls)]
+    suggestion = closest_key(prefix + wrong, keys)
+    hint = f" (did you mean {suggestion}?)" if suggestion else ""
+    return (f"unknown config key {prefix}{wrong}{hint}; allowed keys here: "
+            f"{', '.join(prefix + name for name in fields)}")
 
 
 def _parse_value(text: str) -> Any:
@@ -296,25 +350,22 @@ def apply_overrides(config: T, overrides: Sequence[str]) -> T:
             raise ConfigError(f"override {override!r} must look like section.key=value")
         dotted, text = override.split("=", 1)
         path = dotted.strip().split(".")
-        config = _replace_path(config, path, _parse_value(text.strip()), prefix="")
+        config = _replace_path(config, path, _parse_value(text.strip()), prefix="", root=type(config))
     return config
 
 
-def _replace_path(config, path, value, prefix):
+def _replace_path(config, path, value, prefix, root):
     name = path[0]
     fields = {f.name for f in dataclasses.fields(config)}
     if name not in fields:
-        raise ConfigError(
-            f"unknown config key {prefix}{name}; allowed keys here: "
-            f"{', '.join(prefix + field for field in sorted(fields))}"
-        )
+        raise ConfigError(_unknown_key_message(type(config), prefix, ".".join(path), root))
     hints = typing.get_type_hints(type(config))
     if len(path) == 1:
         return dataclasses.replace(config, **{name: _coerce(prefix + name, value, hints[name])})
     child = getattr(config, name)
     if not dataclasses.is_dataclass(child):
         raise ConfigError(f"{prefix}{name} is a value, not a section: cannot set {prefix}{'.'.join(path)}")
-    return dataclasses.replace(config, **{name: _replace_path(child, path[1:], value, f"{prefix}{name}.")})
+    return dataclasses.replace(config, **{name: _replace_path(child, path[1:], value, f"{prefix}{name}.", root)})
 
 
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:

@@ -14,6 +14,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from bcp_jax.config import HeadConfig
 from bcp_jax.distribution import HEAD_KINDS
 
 # The paper's "normal" init mode; 0.02 is the BERT/ViT convention (the paper gives no std).
@@ -135,3 +136,17 @@ class ContinuationHead(nn.Module):
 def count_params(params) -> int:
     """Number of scalar parameters in a parameter pytree."""
     return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
+
+
+def make_head(head: HeadConfig, num_candidates: int) -> ContinuationHead:
+    """The continuation (or softmax) head a config describes: the one constructor the trainer and
+    the checkpoint loader share, so a restored head has the trained one's shape."""
+    return ContinuationHead(
+        num_candidates=num_candidates,
+        kind=head.kind,
+        width=head.width,
+        num_layers=head.num_layers,
+        num_heads=head.num_heads,
+        mlp_ratio=head.mlp_ratio,
+        init_std=head.init_std,
+    )

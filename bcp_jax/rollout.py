@@ -2,7 +2,7 @@
 steps it executes are simulated.
 
 One *decision* = one base-policy call on the current observation (a chunk of H actions and its
-features) plus a chosen horizon n; the env then executes actions 1..n of the chunk (DESIGN.md
+features) plus a chosen horizon n; the env then executes actions 1..n of the chunk (docs/INTERFACES.md,
 section 2). Envs choose different horizons, so they reach their next decision at different
 control steps. The executor is a loop over *blocks* of `block_size` control steps:
 
@@ -349,7 +349,7 @@ def chunked_rollout(
 
 
 def phase_shift_horizon_fn(phase: jax.Array, horizon: int) -> HorizonFn:
-    """Fixed horizon E with phase phi (DESIGN.md section 2): the first chunk executes phi actions,
+    """Fixed horizon E with phase phi (docs/INTERFACES.md, section 2): the first chunk executes phi actions,
     every later chunk E. `phase` is `()` or `(B,)` int32 in 1..E."""
 
     def horizon_fn(decision_index, features, key):

@@ -1,6 +1,6 @@
 """The BCP run loop as a library call: `train(cfg, env, policy, progress_fn) -> RunResult`.
 
-    result = bcp_jax.trainer.train(cfg, envs_mjx.make(cfg.task), load_policy("flow"), progress_fn)
+    result = bcp_jax.run_loop.train(cfg, envs_mjx.make(cfg.task), load_policy("flow"), progress_fn)
 
 It owns what a long run needs and the jitted step does not: the run directory (manifest,
 `metrics.jsonl`, orbax checkpoints, curves), resume from the newest readable checkpoint, a time
@@ -8,6 +8,11 @@ limit (checkpoint and stop cleanly before it), a one-file archive at every check
 non-finite guard's stop rule (three refused steps in a row), `cfg.seeds` seeds at once with
 `jax.vmap`, and data parallelism over all visible devices. Data leaves it only through
 `progress_fn(step, row)` and `log(text)`; `train.py` draws the progress bar.
+
+It never trains on something it has not checked: a resume must have the run's own config and
+base policy (`checkpoint.check_same_run`), every checkpoint is verified against its digest, and a
+directory holding an earlier run's metrics or checkpoints but nothing usable is refused rather
+than started over at step 0.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import numpy as np
 
 from bcp_jax import checkpoint
 from bcp_jax.io import atomic_write_bytes
-from bcp_jax.config import BCPConfig
+from bcp_jax.config import BCPConfig, check_finite_range
 from bcp_jax.trainer import data_mesh, make_train_step, place_state
 
 MAX_NONFINITE_STEPS = 3
@@ -100,6 +105,27 @@ def training_plot(history: list[dict], title: str) -> bytes:
     return buf.getvalue()
 
 
+def _refuse_to_start_over(run_dirs: list[str]) -> None:
+    """Starting at step 0 rewrites metrics.jsonl and, in time, the checkpoints: refused where an
+    earlier run left work there (metrics, checkpoints, set-aside checkpoints) that no usable
+    checkpoint carries on."""
+    for run_dir in run_dirs:
+        found = checkpoint.history_in(run_dir)
+        if found:
+            raise checkpoint.RunError(
+                f"{run_dir} holds {'; '.join(found)} but no usable checkpoint: refusing to start over at step 0 "
+                f"on top of them; add --fresh to move them to {run_dir}/{checkpoint.PREVIOUS_RUNS}/ and start "
+                f"anew, or use another out_dir")
+
+
+def _stop_message(step: int, total: int, why: str, last_good: int | None, run_dir: str) -> str:
+    """The non-finite stop, naming a checkpoint that exists (or saying that none was written)."""
+    kept = (f"the last good checkpoint is step {last_good} in {run_dir}/{checkpoint.CHECKPOINTS}"
+            if last_good is not None else "no checkpoint was written yet")
+    return (f"training stopped at step {step} of {total}: {why}; {kept} "
+            f"(lower optim.learning_rate or check the base policy's features)")
+
+
 def default_mesh(cfg: BCPConfig):
     """A 1-D "data" mesh over all visible devices when data parallelism applies, else None."""
     devices = jax.devices()
@@ -136,20 +162,24 @@ def train(
       base_manifest: the base policy's manifest, recorded in the run manifest.
       mesh: a data mesh, None, or "auto" (`default_mesh(cfg)`).
     Raises:
-      NonFiniteError after three refused steps in a row (the last good checkpoint is kept).
+      NonFiniteError after three refused steps in a row, or when the last step was refused (the
+        last good checkpoint is kept and named).
+      checkpoint.RunError for a directory that holds another run (config or base policy), an
+        earlier run's work but no usable checkpoint, or cannot be written.
+      ConfigError for a time limit that is not a positive number.
     """
     start_time = time.time() if start_time is None else start_time
+    if time_limit is not None:
+        check_finite_range("time_limit", time_limit, low=0.0, low_open=True)
     mesh = default_mesh(cfg) if mesh == "auto" else mesh
-    functions = make_train_step(cfg, env, policy.apply, policy.params, mesh=mesh)
     seeds, run_dirs = cfg.seeds, _seed_dirs(cfg)
-    for k, run_dir in enumerate(run_dirs):
-        os.makedirs(run_dir, exist_ok=True)
-        seed_cfg = dataclasses.replace(cfg, seed=cfg.seed + k, seeds=1, out_dir=run_dir)
-        manifest_path = os.path.join(run_dir, checkpoint.MANIFEST)
-        if os.path.exists(manifest_path):
-            checkpoint.check_manifest_matches(checkpoint.read_manifest(run_dir), seed_cfg, run_dir)
-        checkpoint.write_manifest(run_dir, seed_cfg, base_manifest, num_envs=functions.num_envs,
-                                  rollout_epochs=cfg.grpo.rollout_epochs, seed_group=cfg.seed, seeds=seeds)
+    for run_dir in run_dirs:
+        checkpoint.check_writable(run_dir)
+    # every directory is checked before any manifest is written: a refused resume changes nothing
+    for run_dir in run_dirs:
+        if os.path.exists(os.path.join(run_dir, checkpoint.MANIFEST)):
+            checkpoint.check_same_run(checkpoint.read_manifest(run_dir), cfg, run_dir, base_manifest)
+    functions = make_train_step(cfg, env, policy.apply, policy.params, mesh=mesh)
     managers = [checkpoint.manager(d) for d in run_dirs]
 
     init = jax.jit(functions.init)
@@ -162,7 +192,15 @@ def train(
                         for m, s in zip(managers, states)]
         states = [r if r is not None else s for r, s in zip(restored, states)]
         if int(states[0].step):
+            for m in managers:
+                checkpoint.set_aside_newer(m, int(states[0].step), log=log)
             log(f"resuming {cfg.out_dir} from step {int(states[0].step)}")
+    if int(states[0].step) == 0:
+        _refuse_to_start_over(run_dirs)
+    for k, run_dir in enumerate(run_dirs):
+        seed_cfg = dataclasses.replace(cfg, seed=cfg.seed + k, seeds=1, out_dir=run_dir)
+        checkpoint.write_manifest(run_dir, seed_cfg, base_manifest, run_config=cfg, num_envs=functions.num_envs,
+                                  rollout_epochs=cfg.grpo.rollout_epochs, seed_group=cfg.seed, seeds=seeds)
     start_step = int(states[0].step)
     histories = [_read_metrics(d, start_step) for d in run_dirs]
 
@@ -192,7 +230,7 @@ def train(
 
     total = cfg.optim.train_steps
     step = start_step
-    last_good = start_step
+    last_good = start_step if start_step else None  # the newest checkpoint on disk
     step_seconds: list[float] = []
     save_seconds = 5.0
     finished = True
@@ -201,7 +239,7 @@ def train(
             # the next step (the slowest seen, compile excluded when possible) plus a checkpoint
             expected = max(step_seconds[1:] or step_seconds) * 1.2 + save_seconds + 2.0
             if time.time() - start_time + expected > time_limit:
-                if step > last_good and int(np.max(np.asarray(state.nonfinite_streak))) == 0:
+                if step > (last_good or 0) and int(np.max(np.asarray(state.nonfinite_streak))) == 0:
                     save(state, step)  # what was trained since the last checkpoint
                 log(f"stopping at step {step} of {total} before the time limit ({time_limit:.0f} s): "
                     f"resume with the same command (or --resume-from the archive)")
@@ -222,9 +260,8 @@ def train(
         if streak:
             log(f"step {step}: non-finite loss, gradient or parameters: update not applied ({streak} in a row)")
             if streak >= MAX_NONFINITE_STEPS:
-                raise NonFiniteError(
-                    f"training stopped at step {step}: {streak} non-finite steps in a row; the last good checkpoint "
-                    f"is step {last_good} in {run_dirs[0]}/checkpoints (lower optim.learning_rate or check the base policy's features)")
+                raise NonFiniteError(_stop_message(step, total, f"{streak} non-finite steps in a row", last_good,
+                                                   run_dirs[0]))
         if progress_fn is not None:
             progress_fn(step, histories[0][-1])
         if (step % cfg.checkpoint_every == 0 or step == total) and streak == 0:
@@ -235,4 +272,8 @@ def train(
     for m in managers:
         m.wait_until_finished()
         m.close()
+    streak = int(np.max(np.asarray(state.nonfinite_streak)))
+    if streak and finished:  # the last steps were refused: what they trained was never saved
+        raise NonFiniteError(_stop_message(step, total, f"the last {streak} step(s) were non-finite and not applied",
+                                           last_good, run_dirs[0]))
     return RunResult(cfg.out_dir, step, finished, histories[0], state)

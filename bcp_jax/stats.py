@@ -2,7 +2,8 @@
 
 `run_batched` runs a compiled episode function over fixed-size batches (one compile); `wilson`
 is the success rate's 95 % interval; `gap_statistics` the phase sweep's gap with bootstrap and
-held-out intervals; `mcnemar` the paired test of two strategies on the same instances.
+held-out intervals; `mcnemar` the paired test of two strategies on the same instances; `holm`
+the step-down adjustment of a family of p-values.
 """
 
 from __future__ import annotations
@@ -96,3 +97,22 @@ def mcnemar(success_a: np.ndarray, success_b: np.ndarray) -> dict:
     n = only_a + only_b
     p_value = 1.0 if n == 0 else float(scipy_stats.binomtest(only_a, n, 0.5).pvalue)
     return {"only_a": only_a, "only_b": only_b, "p_value": p_value, "difference": float(a.mean() - b.mean())}
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm's step-down adjustment of a family of p-values (controls the family-wise error rate).
+
+    Sort the m p-values ascending, multiply the i-th smallest (i = 0, 1, ...) by m - i, take the
+    running maximum so that the adjusted values keep the raw order, and cap at 1. Returns the
+    adjusted p-values in the input's order; a test is rejected at level alpha when its adjusted
+    p-value is at most alpha. An empty family gives an empty array.
+    """
+    p = np.asarray(p_values, dtype=float).reshape(-1)
+    if np.any(np.isnan(p)) or np.any((p < 0) | (p > 1)):
+        raise ValueError(f"holm: p-values must lie in [0, 1], got {p.tolist()}")
+    m = len(p)
+    order = np.argsort(p, kind="stable")
+    scaled = np.minimum(1.0, np.maximum.accumulate(p[order] * (m - np.arange(m))))
+    adjusted = np.empty(m)
+    adjusted[order] = scaled
+    return adjusted

@@ -20,7 +20,7 @@ rollout.
 `make_train_step(...)` returns pure `init(key) -> TrainState` and `train_step(TrainState) ->
 (TrainState, metrics)`; `make_train(...)` scans the step over a whole run (`train(key)`, one
 program: `jax.vmap` it over seeds). `bcp_jax.run_loop.train` is the library run loop (checkpoints,
-metrics, resume, time limit) that `train.py` calls.
+metrics, resume, time limit) that `train.py` calls; this module knows nothing of files.
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ import numpy as np
 import optax
 from flax import struct
 
-from bcp_jax.config import BCPConfig, HeadConfig, OptimConfig
+from bcp_jax.config import BCPConfig, OptimConfig
 from bcp_jax.distribution import horizon_entropy, selected_log_prob
 from bcp_jax.grpo import group_advantages, grpo_loss
-from bcp_jax.heads import ContinuationHead
+from bcp_jax.heads import ContinuationHead, make_head
 from bcp_jax.policy import head_log_probs_fn, make_horizon_policy
 from bcp_jax.reward import replanning_efficiency_reward, success_reward
 from bcp_jax.rollout import RolloutResult, block_size_for, chunked_rollout, num_decisions_needed
@@ -90,19 +90,6 @@ class TrainFunctions(NamedTuple):
     num_envs: int
     num_decisions: int
     block_size: int
-
-
-def make_head(head: HeadConfig, num_candidates: int) -> ContinuationHead:
-    """The continuation (or softmax) head a config describes."""
-    return ContinuationHead(
-        num_candidates=num_candidates,
-        kind=head.kind,
-        width=head.width,
-        num_layers=head.num_layers,
-        num_heads=head.num_heads,
-        mlp_ratio=head.mlp_ratio,
-        init_std=head.init_std,
-    )
 
 
 def make_optimizer(optim: OptimConfig) -> optax.GradientTransformation:
@@ -401,9 +388,3 @@ def make_train(config: BCPConfig, env: Any, policy_fn: BasePolicyFn, base_params
 
     return train
 
-
-def train(*args, **kwargs):
-    """The library run loop (`bcp_jax.run_loop.train`): checkpoints, metrics, resume, time limit."""
-    from bcp_jax.run_loop import train as run
-
-    return run(*args, **kwargs)

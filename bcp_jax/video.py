@@ -1,4 +1,4 @@
-"""Episode videos with the replanning boundaries marked (issue 12): overlays, side-by-side, files.
+"""Episode videos with the replanning boundaries marked: overlays, side-by-side, files.
 
 Frames come from `envs_mjx.render` (MuJoCo's offscreen renderer replaying an `EpisodeTrace`).
 Each annotated frame is laid out as

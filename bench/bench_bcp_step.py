@@ -1,7 +1,7 @@
 """Seconds per BCP training step against the limit the simulator sets, per configuration.
 
     python bench/bench_bcp_step.py --task hang_ring --base flow --instances 32            # paper: 4 x 32 x 8 = 1024 episodes
-    python bench/bench_bcp_step.py --task hang_ring --base flow --instances 32 --seeds 1,4 --out $OUT/bcp.json
+    python bench/bench_bcp_step.py --task hang_ring --base flow --instances 32 --seeds 1,4 --out bcp.json
     python bench/bench_bcp_step.py --task place_pad --base expert --instances 2 --overrides grpo.rollout_epochs=1
 
 `--base` is a shipped base policy name / export directory, or `expert`: the task's scripted expert

@@ -1,7 +1,7 @@
 """Control steps per second of every task against batch size (jit(vmap(step)) in a lax.scan).
 
     python bench/bench_envs.py --batch-sizes 16,64,256 --steps 50 --out bench.json
-    python bench/bench_envs.py --batch-sizes 1024,4096 --out $OUT/bench.json   # on a GPU
+    python bench/bench_envs.py --batch-sizes 1024,4096 --out bench.json   # on a GPU
     python bench/bench_envs.py --batch-sizes 1024,4096 --compile-cache runs/jax_cache ...  # run twice: compile, then time
 
 Each measurement runs `--steps` control steps (4 physics substeps each) of random-ish absolute

@@ -1,8 +1,8 @@
 """Reproducer: two independent batched Choleskys in one jit can deadlock XLA:CPU on 2 cores.
 
-Why this is here: on the 2-core dev CPU (jax/jaxlib 0.10.2) a stack_blocks training step with 128
+Why this is here: on a 2-core CPU (jax/jaxlib 0.10.2) a stack_blocks training step with 128
 envs, and a stack_blocks evaluation with 200 envs in one batch, hang forever with no CPU use. A gdb
-backtrace of the hung train.py (session 32) shows both threads of XLA's intra-op pool inside
+backtrace of a hung train.py shows both threads of XLA's intra-op pool inside
 `lapack_spotrf_ffi` -> `jax::ParallelBatchMap` -> `BlockingCounter::Wait`. MJX factorises one
 matrix per env with jax.scipy.linalg.cho_factor; each batched Cholesky splits its batch into tasks
 on the same pool and waits for them, and with two such calls running at once no worker is left

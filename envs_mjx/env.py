@@ -66,8 +66,8 @@ class EnvConfig:
     distractors: bool = False
     # mid-episode disturbance: with probability disturb_prob per episode the main object is knocked
     # at a step in [disturb_start, disturb_end): moved by a distance in disturb_shift (m) in a random
-    # horizontal direction and left at rest. (A velocity kick, used before, tipped the 8 cm peg
-    # over and sent the ball rolling 7-49 cm, so those tasks became impossible, not harder.)
+    # horizontal direction and left at rest. (A velocity kick would tip the 8 cm peg over and set
+    # the ball rolling 7-49 cm: those tasks would become impossible, not harder.)
     disturb_prob: float = 0.0
     disturb_shift: tuple = (0.005, 0.025)
     disturb_start: int = 10

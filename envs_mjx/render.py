@@ -1,4 +1,4 @@
-"""Replay recorded episodes with MuJoCo's own offscreen renderer (issue 12).
+"""Replay recorded episodes with MuJoCo's own offscreen renderer.
 
 An episode is recorded on the device as positions per control step (`record_schedule`, one flat
 scan over control steps for cheap planners such as the scripted expert, or any batched rollout

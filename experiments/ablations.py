@@ -4,8 +4,8 @@ the main result (eval.py compare, fixed-50 and bcp on the same held-out instance
 The default configuration's row (Bernoulli head + RER, 2 encoder layers, candidates {15..50},
 temperature 1.0, constant learning rate) is the main result's hang_ring run
 (`docs/results/main/hang_ring/<setting>/`); every other row is `docs/results/ablations/<name>/
-hang_ring/<setting>/` from `CONFIG=configs/ablations/<name>.toml GROUP=ablations/<name>
-bash bench/gpu_experiment.sh abl_<name> hang_ring ...`. Rows whose results are missing are listed
+hang_ring/<setting>/`, a head trained with `configs/ablations/<name>.toml` (experiments/reproduce.sh).
+Rows whose results are missing are listed
 as not run. Writes the section `ablations` (or --section) of --results-md and
 `<ablation-root>/ablations_<setting>.json`.
 
@@ -15,12 +15,12 @@ same held-out instances (main_result.SAME: eval seed, episodes, episode length, 
 that are not refuse the table, naming the differences. Each row also gets an exact McNemar test
 against the default row on those instances (the paper orders Table 5's rows; this says whether a
 difference is more than noise). `--groups head` writes Table 5 only. A stand-in at another scale
-takes its own roots and section, e.g. the CPU-scale heads on ACT (experiments/README.md):
+takes its own roots and section, e.g. the heads at 128 episodes per step on ACT:
 
-    python experiments/ablations.py --results-md docs/RESULTS.md
+    python experiments/ablations.py
     python experiments/ablations.py --main-root docs/results/cpu_scale_act \
       --ablation-root docs/results/ablations_cpu_act --section ablations_cpu_act --groups head \
-      --title "Table 5 at CPU scale on ACT hang_ring (128 episodes/step, clean)" --results-md docs/RESULTS.md
+      --title "Table 5 at CPU scale on ACT hang_ring (128 episodes/step, clean)"
 """
 from __future__ import annotations
 

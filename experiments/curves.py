@@ -1,12 +1,12 @@
-"""Training curves of every BCP run (issue 11 section 5): success, calls and mean horizon against
+"""Training curves of every BCP run: success, calls and mean horizon against
 the training step, next to the fixed-50 reference member of the same groups.
 
 Reads each run's `metrics.jsonl` and `bcp_manifest.json` from a run directory, a run archive
-(`train.py --archive`, bench/gpu_experiment.sh's `$OUT/NAME.tar.gz`) or a folder of committed
-runs (`docs/results/runs/<name>/`), and writes `<out>/<name>.png` per run plus the section
-`training_curves` of --results-md: one line per run with its last-20-step means.
+(`train.py --archive`) or a folder of committed
+runs (`docs/results/runs/<name>/`), and writes `<out>/<name>.png` per run, `<out>/curves.json`
+and, with --results-md, a section `training_curves` of that file: one line per run with its last-20-step means.
 
-    python experiments/curves.py docs/results/runs/* --out docs/results/curves --results-md docs/RESULTS.md
+    python experiments/curves.py docs/results/runs/* --out docs/results/curves
     python experiments/curves.py runs/main_hang_ring --keep docs/results/runs   # also copy metrics + manifest
     python experiments/curves.py docs/results/runs/run_a docs/results/runs/run_b --steps 85:104
                                            # only prints each run's means over steps 85-104 (both ends in)

@@ -1,4 +1,4 @@
-"""How large a trained head's output map is, against its sampling temperature (docs/RESULTS.md, What holds).
+"""How large a trained head's output map is, against its sampling temperature.
 
 The horizon distribution is formed from logits / T (`bcp_jax.distribution.horizon_log_probs`), and
 the logits are a linear map of the encoder's normalised CLS token (`final_norm`, then the `logits`
@@ -38,13 +38,13 @@ def output_scale(params) -> tuple[float, float]:
 def load_run(path: str, scratch: str):
     """The head of `path`: a run folder with checkpoints/, else one with a run.tar.gz to unpack."""
     if os.path.isdir(os.path.join(path, "checkpoints")):
-        return checkpoint.load_head(path, log=lambda text: None)
+        return checkpoint.load_head(path, log=lambda text: print(text, file=sys.stderr))
     archive = os.path.join(path, "run.tar.gz")
     if not os.path.isfile(archive):
         raise checkpoint.RunError(f"{path}: neither a checkpoints/ folder nor a run.tar.gz (train.py out_dir or docs/results/runs/NAME)")
     out_dir = os.path.join(scratch, os.path.basename(os.path.normpath(path)))
     checkpoint.extract_archive(archive, out_dir)
-    return checkpoint.load_head(out_dir, log=lambda text: None)
+    return checkpoint.load_head(out_dir, log=lambda text: print(text, file=sys.stderr))
 
 
 def main(argv=None) -> int:

@@ -1,7 +1,7 @@
 """Paper Tables 2 / 9 and Figure 4 on our suite: BCP against every baseline, per task and setting.
 
 Reads the `eval.py compare` outputs laid out as `<root>/<task>/<setting>/results.json` (one BCP
-head per task, every strategy on the same instances; bench/gpu_experiment.sh writes them) and
+head per task, every strategy on the same instances; experiments/reproduce.sh writes them) and
 writes, for each setting:
   - the table: success with its 95 % Wilson interval, calls, executed steps, mean horizon,
     estimated runtime with the measured t_infer and with the paper's 938.10 ms;
@@ -11,11 +11,12 @@ writes, for each setting:
   - the paper's targets, each with the number that decides it (computed here, never typed in);
   - `<root>/sr_vs_runtime_<setting>.png` (Figure 4: one panel per task and the average) and
     `<root>/horizons_by_time_<setting>.png` (where BCP's chosen horizons fall in the episode);
-and `<root>/summary.json`; with --results-md, the markdown goes into that file's section
-`--section` (experiments/report.py), else it is printed.
+and `<root>/summary.json`; the long markdown table is printed, or with --results-md FILE written
+into that file's section `--section` (docs/RESULTS.md itself is written whole by
+experiments/report.py, which reuses this module's loading and merging).
 
-    python experiments/main_result.py --root docs/results/main --section main_result \\
-        --results-md docs/RESULTS.md
+    python experiments/main_result.py --root docs/results/main --baselines-root docs/results/baselines \\
+        --baselines-root docs/results/baselines_gpu_aac
 """
 from __future__ import annotations
 
@@ -29,9 +30,14 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bcp_jax.base.export import read_policy_manifest  # noqa: E402
 from bcp_jax.base.protocol import PolicySpec, is_stochastic  # noqa: E402
-from bcp_jax.evaluation import estimated_runtime  # noqa: E402
 from bcp_jax.figures import set_runtime_axis  # noqa: E402
-from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
+
+try:  # the evaluation library (bcp_jax/eval/)
+    from bcp_jax.eval.registry import needs_stochastic_base  # noqa: E402
+    from bcp_jax.eval.runtime import estimated_runtime  # noqa: E402
+except ImportError:  # before it moved there
+    from bcp_jax.evaluation import estimated_runtime  # noqa: E402
+    from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, rerun_command, sr_ci, write_json, write_section  # noqa: E402
 
@@ -98,7 +104,7 @@ def load_results(root: str) -> dict:
 
 
 def merge_baselines(results: dict, baselines: dict, root: str, baselines_root: str) -> dict:
-    """Adds the baseline rows of a separate evaluation (`bench/gpu_baselines.sh`: every heuristic
+    """Adds the baseline rows of a separate evaluation (every heuristic
     once per task, the head-independent rows) to each task's BCP evaluation, for the strategies
     the BCP evaluation lacks; its own rows (fixed-50 beside bcp, the paired test) stay. Refuses
     evaluations on other instances or another base artifact."""
@@ -177,7 +183,7 @@ def best_fixed_paired(rows: dict) -> dict | None:
     """BCP against the fixed horizon with the highest success on this task's instances (ties: the
     longer horizon, fewer calls), McNemar on the paired instances. The horizon is picked after
     seeing these instances, so the bar is an oracle's and favours the fixed side: fixed-50 is the
-    issue's reference, this says whether BCP also matches the best single E per task."""
+    reference, this says whether BCP also matches the best single E per task."""
     bcp = rows.get("bcp")
     fixed = [n for n, r in rows.items() if n.startswith("fixed-") and not r.get("not_applicable") and "successes" in r]
     if not bcp or "successes" not in bcp or not fixed:
@@ -216,7 +222,7 @@ def deterministic_bases(bases: list[str]) -> bool:
 
 
 def targets(summary: dict) -> list[dict]:
-    """The issue's targets (the paper's directions), each with the numbers that decide it."""
+    """The targets (the paper's directions), each with the numbers that decide it."""
     out = []
     clean = summary.get("clean")
     if clean and "bcp" in clean["strategies"] and "fixed-50" in clean["strategies"]:
@@ -382,9 +388,9 @@ def render(summary: dict, title: str, root: str, md_dir: str = "docs") -> str:
                 lines.append(f"| all ({p['n']} instances) | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
                              f"{p['only_b']} | {p['p_value']:.3g} |")
         if s["paired_best_fixed"]:
-            lines += ["", "BCP against each task's best fixed horizon (the E with the highest success on these same "
-                      "instances, picked after seeing them: an oracle's bar; exact McNemar):", "",
-                      "| task | best fixed | SR_BCP - SR_best | only BCP succeeds | only the fixed succeeds | p |",
+            lines += ["", "BCP against each task's oracle fixed horizon (the E with the highest success on these same "
+                      "instances, picked after seeing them; exact McNemar):", "",
+                      "| task | oracle E | SR_BCP - SR_oracle | only BCP succeeds | only the fixed succeeds | p |",
                       "| --- | --- | --- | --- | --- | --- |"]
             for t, p in s["paired_best_fixed"].items():
                 lines.append(f"| {t} | {p['fixed']} | {100 * p['difference']:+.1f} pts | {p['only_a']} | "
@@ -525,11 +531,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="docs/results/main", help="<root>/<task>/<setting>/results.json")
     ap.add_argument("--baselines-root", action="append", default=[],
-                    help="rows of the head-independent strategies from a separate evaluation (bench/gpu_baselines.sh); "
+                    help="rows of the head-independent strategies from a separate evaluation; "
                          "repeatable: a strategy's row comes from the first root that has it")
     ap.add_argument("--title", default="Main result: BCP on the shipped flow base (paper Tables 2, 9; Fig. 4)")
     ap.add_argument("--section", default="main_result", help="section name in --results-md")
-    ap.add_argument("--results-md", default="", help="write the section into this file (e.g. docs/RESULTS.md)")
+    ap.add_argument("--results-md", default="", help="write the section into this file (docs/RESULTS.md is written whole by report.py)")
     args = ap.parse_args(argv)
     try:
         results = load_results(args.root)

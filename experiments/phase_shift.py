@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep", default="docs/results/base_quality/base_quality.json")
     ap.add_argument("--json", default="docs/results/phase_shift.json")
     ap.add_argument("--md", default="docs/results/phase_shift.md")
-    ap.add_argument("--results-md", default="", help="also write the section phase_shift of this file (docs/RESULTS.md)")
+    ap.add_argument("--results-md", default="", help="also write the section phase_shift of this file")
     args = ap.parse_args(argv)
     with open(args.sweep) as f:
         sweep = json.load(f)

@@ -1,4 +1,4 @@
-"""McNemar's exact test of two rows pooled over several instance sets (docs/RESULTS.md, What holds).
+"""McNemar's exact test of two rows pooled over several instance sets.
 
 One evaluation of 200 instances often cannot tell a 5-point difference from noise; evaluating the
 same two heads on a second held-out set (another eval seed) and pooling the paired instances

@@ -1,7 +1,12 @@
-"""Shared by the experiment scripts: docs/RESULTS.md is one file whose sections are each written
-by one script. A section lives between `<!-- section: NAME -->` and `<!-- /section: NAME -->`;
-`write_section` replaces what is between the two markers (or appends the section), so rerunning
-a script rewrites its section and leaves the others (and any text outside markers) alone.
+"""docs/RESULTS.md, generated whole, and the helpers the experiment scripts share.
+
+    python experiments/report.py --results-md docs/RESULTS.md
+
+writes every line of docs/RESULTS.md from the committed results JSON (experiments/results_doc.py).
+The helpers: `write_section` puts a script's markdown between `<!-- section: NAME -->` and
+`<!-- /section: NAME -->` of a file of the user's choosing (the long per-script tables), so
+rerunning a script rewrites its section and leaves the rest alone; `rerun_command`, `write_json`,
+`pct` and `sr_ci` format and write what the scripts share.
 """
 from __future__ import annotations
 
@@ -87,3 +92,18 @@ def pct(x: float | None, digits: int = 1) -> str:
 def sr_ci(row: dict) -> str:
     """'45.5 [38.8, 52.4]' (percent) for a result row with success_rate, ci_lo, ci_hi."""
     return f"{pct(row['success_rate'])} [{pct(row['ci_lo'])}, {pct(row['ci_hi'])}]"
+
+
+def main(argv=None) -> int:
+    """`python experiments/report.py --results-md docs/RESULTS.md`: the whole of docs/RESULTS.md
+    (experiments/results_doc.py)."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from experiments import results_doc
+
+    return results_doc.main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,5 +1,5 @@
 """Quality report of the base policies: success rate per task with a fixed horizon, and the phase
-sweep (DESIGN.md section 2) of the learned flow policy.
+sweep (docs/INTERFACES.md, section 2) of the learned flow policy.
 
 For every policy x task x setting: episodes with fixed execution horizon E (default 50) through
 bcp_jax.rollout.chunked_rollout (one base-policy call per chunk), success rate with a 95 % Wilson
@@ -31,7 +31,8 @@ import numpy as np  # noqa: E402
 def make_policy_rollout(env, policy, horizon: int, phases=None):
     """`(keys (B,), phase (B,)) -> (success, calls, executed_steps)` with the base policy at fixed
     horizon E (the first chunk `phase` actions), through the one chunk executor."""
-    from bcp_jax.evaluation import Strategy, make_strategy_rollout
+    from bcp_jax.eval.registry import Strategy
+    from bcp_jax.eval.strategy_rollout import make_strategy_rollout
 
     run = make_strategy_rollout(env, policy.apply, policy.params, Strategy("fixed", horizon=horizon), [horizon],
                                 phase_values=phases or [horizon])

@@ -1,9 +1,8 @@
 """Make an artifact exported by a newer jax readable by jax 0.10 *without* that newer jax.
 
 `scripts/retarget_base.py` is the normal way (run it under the jax that exported the artifact).
-This is the fallback used for the shipped bases of 2026-12-13, which were exported on a GPU
-machine with jax 0.11.2 that could not be reached again to retarget them: the only op in their
-VHLO that jax 0.10.2 lacks is `vhlo.custom_call_v2` (jax's `shape_assertion` checks of the
+This is the fallback for an artifact whose exporting jax is not at hand: the only op in the VHLO
+of a jax 0.11.2 export that jax 0.10.2 lacks is `vhlo.custom_call_v2` (jax's `shape_assertion` checks of the
 symbolic batch size), which is `custom_call_v1` plus a `result_tilings` attribute. When every such
 attribute is empty the two are the same op, so the module is printed as VHLO text by a newer MLIR
 (`iree-opt` from `pip install iree-base-compiler`, a dev-only tool: it reads VHLO bytecode of

@@ -1,7 +1,7 @@
 """Phase sweep of the expert chunker: evidence that replan timing matters before any learning.
 
 The expert chunker plans H=50 actions from the NOISY observation (+ episode step + the
-instance's mode) and executes them open loop. Phase shift (DESIGN.md section 2): with fixed
+instance's mode) and executes them open loop. Phase shift (docs/INTERFACES.md, section 2): with fixed
 horizon E=50 and phase phi in 1..50 the first chunk executes phi actions, every later chunk 50.
 Every phase and every fixed horizon runs on the same instances (paired). Also prints fixed
 horizons 15, 20, 30, 40, 50 and, with --expert-episodes, the closed-loop expert on the true state.

@@ -1,4 +1,4 @@
-"""Render a short gallery of the expert chunker into docs/media/ (issue 12).
+"""Render a short gallery of the expert chunker into docs/media/.
 
 For every task, one instance is run twice by the expert chunker (H = 50 actions planned from the
 noisy observation, docs/PHASE_GAP.md): at fixed-50 and at the task's best phase (first chunk phi

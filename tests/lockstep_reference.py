@@ -2,8 +2,8 @@
 
 A scan over decisions with an inner scan over all H steps of every chunk, masking the steps past
 the chosen prefix and those after the episode ended. It simulates `D * H` control steps per env;
-`bcp_jax.rollout.chunked_rollout` replaced it (it simulates what it executes). Same DESIGN.md
-section 2 semantics: with a deterministic planner both give the same success, calls and executed
+`bcp_jax.rollout.chunked_rollout` replaced it (it simulates what it executes). Same semantics (docs/INTERFACES.md,
+section 2): with a deterministic planner both give the same success, calls and executed
 steps per episode.
 """
 

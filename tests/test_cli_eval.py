@@ -1,5 +1,5 @@
-"""eval.py end to end (issue 13 item 7, issue 12 item 1): `eval.main([...])` on place_pad with the
-shipped flow base, 40-step episodes and 1-2 instances, into a temporary directory.
+"""eval.py end to end: `eval.main([...])` on place_pad with the shipped flow base, 40-step
+episodes and 1-2 instances, into a temporary directory.
 
 Two real runs, four MJX rollout compiles in all (about 25-60 s each on 2 CPU cores): compare of
 fixed-50 and random with `--render 1` (two evaluations, two traced video batches) and a sweep of
@@ -13,8 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bcp_jax.cli import evaluate as cli
 from bcp_jax.config import ConfigError, load_config
-from bcp_jax.eval_config import EvalConfig, shell_overrides
+from bcp_jax.eval.compare import horizons_by_time
+from bcp_jax.eval.config import EvalConfig, shell_overrides
+from bcp_jax.eval.report import paired_tests
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("eval_cli", ROOT / "eval.py")
@@ -36,7 +39,17 @@ def test_bad_config_key_or_value_is_one_line_and_exit_2(tmp_path, capsys):
         ("compare", "nonsense=1"): ["unknown config key nonsense", "allowed keys here"],
         ("compare", "--episodes", "0"): ["episodes=0 must be >= 1"],
         ("compare", "--strategies", "fixed-50,fixed-99"): ["strategies[1]='fixed-99'", "1..50"],
-        ("compare", "--strategies", "bcp"): ["needs bcp_run"],
+        ("compare", "--strategies", "bcp"): ["needs head"],
+        ("compare", "--aac-alpha", "nan"): ["baselines.aac_alpha=nan must be a finite number"],
+        ("compare", "--trigger-threshold", "inf"): ["baselines.trigger_threshold=inf must be a finite number"],
+        ("compare", "baselines.uncertainty_threshold=-inf"): ["must be a finite number"],
+        ("compare", "--aac-samples", "100000"): ["baselines.aac_samples=100000 must be <= 256"],
+        ("compare", "--seed", "-1"): ["seed=-1 must be >= 0"],
+        ("compare", "--episode-length", "601"): ["episode_length=601 must be <= 600"],
+        ("compare", "--episodes", "1.5"): ["episodes"],
+        ("compare", "--head", "a", "--bcp-run", "b"): ["name two heads"],
+        ("compare", "--head", "no/such_head", "--strategies", "bcp"): ["head='no/such_head' is neither a run "
+                                                                       "directory nor a shipped head; shipped heads:"],
         ("sweep", "sweep.horizon=60"): ["sweep.horizon=60 must be <= 50"],
         ("compare", "--tasks", "nope"): ["tasks[0]='nope' is not allowed", "place_pad"],
         ("compare", "--config", str(tmp_path / "missing.toml")): ["missing.toml does not exist"],
@@ -50,21 +63,31 @@ def test_bad_config_key_or_value_is_one_line_and_exit_2(tmp_path, capsys):
     assert not (tmp_path / "never").exists()  # stopped before anything ran
 
 
+def test_an_unknown_head_lists_the_shipped_ones(tmp_path, capsys):
+    from bcp_jax.eval.loading import shipped_head_names
+
+    assert eval_cli.main(["compare", "--head", "flow/nope", "--tasks", "place_pad", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "shipped heads: " in err, err
+    for name in shipped_head_names():
+        assert name in err
+
+
 def test_show_config_lists_every_key(capsys):
     assert eval_cli.main(["--show-config"]) == 0
     text = capsys.readouterr().out
-    for key in ("tasks", "strategies", "episode_length", "baselines.aac_alpha", "sweep.horizon", "sweep.phase_step",
+    for key in ("tasks", "head", "strategies", "episode_length", "baselines.aac_alpha", "sweep.horizon", "sweep.phase_step",
                 "render.episodes", "render.gif_width"):
         assert f"  {key}: " in text, key
 
 
 def test_sub_commands_and_the_former_flags():
-    assert eval_cli.parse_command(["--tasks", "place_pad"])[0] == "compare"  # no sub-command: compare
-    command, args = eval_cli.parse_command(["--tasks", "place_pad", "--phase-sweep", "--sweep-horizon", "30"])
-    assert command == "sweep" and eval_cli.config_from_args(args).sweep.horizon == 30
-    _, args = eval_cli.parse_command(["compare", "--greedy", "--aac-alpha", "2", "--render", "1",
+    assert cli.parse_command(["--tasks", "place_pad"])[0] == "compare"  # no sub-command: compare
+    command, args = cli.parse_command(["--tasks", "place_pad", "--phase-sweep", "--sweep-horizon", "30"])
+    assert command == "sweep" and cli.config_from_args(args).sweep.horizon == 30
+    _, args = cli.parse_command(["compare", "--greedy", "--aac-alpha", "2", "--render", "1",
                                       "--strategies", "fixed-30,aac", "--candidates", "20,30"])
-    cfg = eval_cli.config_from_args(args)
+    cfg = cli.config_from_args(args)
     assert cfg.greedy and cfg.baselines.aac_alpha == 2.0 and cfg.render.episodes == 1
     assert cfg.strategies == ("fixed-30", "aac") and cfg.candidates == (20, 30)
 
@@ -72,8 +95,8 @@ def test_sub_commands_and_the_former_flags():
 def test_config_file_then_flags_then_overrides(tmp_path):
     path = tmp_path / "eval.toml"
     path.write_text('tasks = ["place_pad", "hang_ring"]\nepisodes = 7\nseed = 1\n[sweep]\nhorizon = 25\n')
-    _, args = eval_cli.parse_command(["sweep", "--config", str(path), "--episodes", "3", "seed=4"])
-    cfg = eval_cli.config_from_args(args)
+    _, args = cli.parse_command(["sweep", "--config", str(path), "--episodes", "3", "seed=4"])
+    cfg = cli.config_from_args(args)
     assert (cfg.tasks, cfg.episodes, cfg.seed, cfg.sweep.horizon) == (("place_pad", "hang_ring"), 3, 4, 25)
     assert cfg.sweep.phases()[-1] == 25
 
@@ -96,23 +119,23 @@ def test_paired_test_of_bcp_against_fixed_50():
     rows = [{"strategy": "fixed-50", "kind": "fixed"}, {"strategy": "random", "kind": "random"},
             {"strategy": "aac", "kind": "aac", "not_applicable": True}, {"strategy": "bcp (step 3)", "kind": "bcp"}]
     successes = {"fixed-50": fixed, "random": fixed, "bcp (step 3)": bcp}
-    (paired,) = eval_cli.paired_tests(rows, successes)
+    (paired,) = paired_tests(rows, successes)
     assert (paired["a"], paired["b"], paired["n"]) == ("bcp (step 3)", "fixed-50", 8)
     assert (paired["only_a"], paired["only_b"]) == (4, 1)  # bcp alone on 1, 2, 4, 5; fixed-50 alone on 3
     assert paired["p_value"] == pytest.approx(mcnemar(bcp, fixed)["p_value"])
     assert paired["difference"] == pytest.approx(0.375)
-    assert eval_cli.paired_tests(rows[1:], successes) == []  # no fixed-50 row: no test
+    assert paired_tests(rows[1:], successes) == []  # no fixed-50 row: no test
 
 
 def test_horizons_by_time_bins_decisions_by_start_step():
     # two episodes: 50 | 15, 20, 15 (decisions at t = 0 | 0, 15, 35); zeros are decisions not made
     steps = np.array([[50, 0, 0], [15, 20, 15]])
-    h = eval_cli.horizons_by_time(steps, episode_length=50)
+    h = horizons_by_time(steps, episode_length=50)
     assert h["time_edges"] == [0, 25, 50] and len(h["counts"]) == 2
     # t in [0, 25): 50 (horizon bin 41-50), 15 and 20 (bin 11-20); t in [25, 50): 15 (bin 11-20)
     assert h["counts"][0] == [0, 2, 0, 0, 1] and h["counts"][1] == [0, 1, 0, 0, 0]
     assert h["mean_horizon"] == [pytest.approx(85 / 3), 15.0]
-    assert eval_cli.horizons_by_time(np.zeros((1, 2), int), 50)["mean_horizon"] == [None, None]
+    assert horizons_by_time(np.zeros((1, 2), int), 50)["mean_horizon"] == [None, None]
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -188,3 +211,22 @@ def test_sweep_of_two_phases(tmp_path):
     table = (out / "table.md").read_text().splitlines()
     assert table[0].startswith("| task | Original (phi=E) |") and table[2].startswith("| place_pad |")
     assert (out / "phase_sweep.png").stat().st_size > 0
+
+
+def test_compare_of_a_shipped_head_on_its_own_base(tmp_path):
+    from bcp_jax.eval.loading import shipped_head_names
+
+    names = shipped_head_names()
+    if not names:
+        pytest.skip("no shipped heads in this install")
+    name = names[0]
+    out = tmp_path / "shipped"
+    argv = ["compare", "--head", name, "--tasks", "place_pad", "--episode-length", "40", "--strategies", "bcp",
+            "--episodes", "1", "--batch-size", "1", "--out", str(out)]
+    assert eval_cli.main(argv) == 0
+    results = _read(out)
+    assert results["base"] == name.split("/")[0] and results["config"]["head"] == name  # the head's own base
+    (row,) = results["tasks"]["place_pad"]["rows"]
+    assert row["kind"] == "bcp" and row["trainable_params"] > 0
+    assert eval_cli.main([*argv[:-2], "--base", "act" if results["base"] != "act" else "flow", "--out",
+                          str(tmp_path / "never")]) == 2  # another base: refused, naming the head's own

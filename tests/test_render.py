@@ -1,4 +1,4 @@
-"""Rendering of recorded episodes (issue 12): a short real hang_ring episode, recorded with
+"""Rendering of recorded episodes: a short real hang_ring episode, recorded with
 `envs_mjx.render.record_schedule`, rendered on the CPU with mujoco.Renderer and annotated.
 
 The schedule is known in advance: chunks of 5 expert actions, the first executing 3, every later

@@ -424,7 +424,7 @@ def test_runtime_axis_goes_log_only_past_the_span():
     fig, (narrow, wide, empty) = plt.subplots(1, 3)
     assert not set_runtime_axis(narrow, [10.0, 10.0 * LOG_SPAN])
     assert narrow.get_xscale() == "linear"
-    assert set_runtime_axis(wide, [10.5, 46.0, 92.4])  # fixed-E, uncertainty, AAC (session 20)
+    assert set_runtime_axis(wide, [10.5, 46.0, 92.4])  # fixed-E, uncertainty, AAC
     assert wide.get_xscale() == "log"
     assert not set_runtime_axis(empty, []) and empty.get_xscale() == "linear"
     plt.close(fig)
@@ -454,3 +454,79 @@ def test_pooled_paired_test_concatenates_the_sets_and_refuses_other_instances(tm
     assert "pooled over 30 paired instances" in capsys.readouterr().out
     assert pooled_paired.main(["--a", f"{sets[0][0]}:bcp", f"{sets[1][0]}:bcp", "--b", f"{sets[0][0]}:fixed-50"]) == 1
     assert "give each --a its --b" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- multiplicity and the generated RESULTS
+
+
+def test_holm_matches_a_hand_computed_example():
+    from bcp_jax.stats import holm
+
+    # m = 4; sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04; running max
+    # keeps the order: 0.02, 0.03, 0.06, 0.06; back in the input's order:
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.5, 0.6]) == pytest.approx([1.0, 1.0])  # 0.5 * 2 capped at 1, then the max
+    assert holm([0.2]) == pytest.approx([0.2])  # a family of one is not adjusted
+    assert holm([0.01, 0.01]) == pytest.approx([0.02, 0.02])  # ties
+    assert len(holm([])) == 0
+    with pytest.raises(ValueError, match="p-values"):
+        holm([0.1, 1.5])
+
+
+def test_main_tables_name_the_oracle_and_holm_adjust_each_family(tmp_path):
+    from bcp_jax.stats import holm
+    from experiments import results_doc
+
+    root = str(tmp_path / "main")
+    rng = np.random.default_rng(1)
+    n = 60
+    for task in ("a", "b"):
+        f50 = (rng.random(n) < 0.3).astype(int)
+        f40 = (rng.random(n) < 0.5).astype(int)
+        bcp = np.maximum(f50, rng.random(n) < 0.5).astype(int)
+        _write(root, task, "clean", [_row("fixed-40", "fixed", f40, 5.0), _row("fixed-50", "fixed", f50, 4.0),
+                                     _row("bcp (step 300)", "bcp", bcp, 4.4)])
+    families: dict = {}
+    lines, out = results_doc.main_tables(main_result.load_results(root), "flow", ("a", "b"), str(tmp_path),
+                                         str(tmp_path), root, families, "main-table")
+    text = "\n".join(lines)
+    assert "| oracle E |" in text and "best fixed" not in text
+    assert out["clean"]["tasks"]["a"]["oracle"] in ("fixed-40", "fixed-50")
+    fam = families["flow_vs_fixed50"]
+    raw = [t["p_value"] for t in fam.tests]
+    assert len(raw) == 2 and [t["p_holm"] for t in fam.tests] == pytest.approx(list(holm(raw)))
+    # every paired test shows its raw and its adjusted p side by side
+    assert "| vs fixed-50 | p | p Holm | vs oracle | p | p Holm |" in text
+    row_a = next(line for line in lines if line.startswith("| a | +"))
+    cells = [c.strip() for c in row_a.split("|")[1:-1]]
+    assert cells[2] == results_doc.p_text(fam.tests[0]["p_value"])
+    assert cells[3] == results_doc.p_text(fam.tests[0]["p_holm"])
+
+
+def test_results_md_is_generated_whole_from_the_committed_results():
+    """docs/RESULTS.md is what report.py writes from docs/results/ (rerun it after changing either)."""
+    from experiments import results_doc
+
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        text, summary = results_doc.build("docs/results", "docs/RESULTS.md", figures=False)
+    finally:
+        os.chdir(cwd)
+    with open(os.path.join(ROOT, "docs", "RESULTS.md")) as f:
+        assert f.read() == text, "docs/RESULTS.md is stale: python experiments/report.py --results-md docs/RESULTS.md"
+    lines = text.splitlines()
+    assert len(lines) <= 400
+    for heading in ("## Setup", "## Main result", "## A fixed horizon selected", "## Another base: ACT",
+                    "## Ablations", "## Phase shift", "## Training curves", "## Claims against the paper",
+                    "## Provenance", "## Reproduce"):
+        assert any(line.startswith(heading) for line in lines), heading
+    assert results_doc.ARCHIVE_COMMIT in text and "experiments/reproduce.sh" in text
+    assert 8 <= len(summary["claims"]) <= 10
+    assert all(t["p_holm"] >= t["p_value"] for f in summary["families"].values() for t in f["tests"])
+    # the selected-E comparator is picked on seed 1000 and reported on seed 2000
+    hang = next(r for r in summary["selected_e"]["rows"] if (r["base"], r["task"], r["setting"]) == ("flow", "hang_ring", "clean"))
+    assert hang["pick"] == "fixed-40" and "seed2000" in hang["source"]
+    lowered = text.lower()
+    for word in ("session", "sitting", "dev cpu", "design.md", "../shared", "issue"):
+        assert word not in lowered, word

@@ -1,4 +1,4 @@
-"""Baseline horizon strategies on constructed chunks."""
+"""Baseline horizon strategies on constructed chunks, and the strategy registry."""
 
 import jax
 import jax.numpy as jnp
@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 
 from bcp_jax.base import BasePolicy, PolicySpec, action_scale, is_stochastic, read_policy_manifest
-from bcp_jax.strategies import (
-    SAMPLING_STRATEGIES,
+from bcp_jax.config import ConfigError, load_config
+from bcp_jax.eval import registry
+from bcp_jax.eval.config import EvalConfig
+from bcp_jax.eval.registry import STRATEGIES, Strategy, StrategyKind, needs_stochastic_base, parse_strategy_name
+from bcp_jax.eval.strategies import (
     aac_horizon,
     action_trigger_horizon,
     fixed_horizon,
-    needs_stochastic_base,
     random_horizon,
     snap_to_candidates,
     uncertainty_horizon,
@@ -129,9 +131,59 @@ def test_action_scale_reads_the_base_stats():
 
 
 def test_sampling_strategies_need_a_stochastic_base():
-    assert SAMPLING_STRATEGIES == ("uncertainty", "aac")
+    assert [name for name, kind in STRATEGIES.items() if kind.needs_stochastic_base] == ["uncertainty", "aac"]
     assert [needs_stochastic_base(k) for k in ("fixed", "random", "action_trigger", "uncertainty", "aac", "bcp")] == [
         False, False, False, True, True, False]
     kinds = {name: PolicySpec.from_dict(read_policy_manifest(name)["spec"]) for name in ("flow", "act")}
     assert is_stochastic(kinds["flow"]) and not is_stochastic(kinds["act"])
     assert is_stochastic(PolicySpec(50, 5, 5, 6, 128, {}, kind="custom"))
+
+
+# ----------------------------------------------------------------------------- the registry
+
+
+def test_registry_names_parse_and_label():
+    assert registry.allowed_names() == "fixed-E, random, action_trigger, uncertainty, aac, bcp"
+    kind, horizon = parse_strategy_name("strategies[0]", "fixed-30")
+    assert (kind.name, horizon) == ("fixed", 30)
+    assert kind.build(horizon, EvalConfig(), "flow", None).name == "fixed-30"
+    assert parse_strategy_name("s", "aac")[0].name == "aac"
+    for bad, words in {"fixed-0": "1..50", "fixed-x": "integer E", "fixed": "not allowed", "aac-3": "not allowed"}.items():
+        with pytest.raises(ConfigError, match=words):
+            parse_strategy_name("s", bad)
+    assert Strategy("bcp", settings={"trained_step": 3, "greedy": True}).name == "bcp-greedy (step 3)"
+    with pytest.raises(ValueError, match="unknown strategy kind 'nope'"):
+        Strategy("nope").name
+
+
+def test_every_entry_builds_and_its_rule_runs_on_a_chunk():
+    # each rule on the same base features, as the rollout calls it: (B,) int32 within its horizons
+    cfg = EvalConfig(baselines=EvalConfig().baselines)
+    key = jax.random.key(0)
+    actions = jnp.asarray(np.stack([_chunk_with_jump(20)] * 2))  # (2, 50, 5)
+    for name, kind in STRATEGIES.items():
+        if kind.needs_head:
+            continue  # bcp: a trained head (tests/test_cli_train.py runs it end to end)
+        strategy = kind.build(30 if kind.takes_horizon else 0, cfg, "flow", None)
+        samples = jnp.stack([actions] * strategy.samples, axis=1) + 0.01 * jax.random.normal(key, (2, strategy.samples, 50, 5))
+        features = {"actions": actions, "samples": samples}
+        steps = np.asarray(kind.steps(strategy, features, CANDIDATES, key))
+        assert steps.shape == (2,) and steps.dtype == np.int32, name
+        assert set(steps.tolist()) <= set(kind.horizons(strategy, CANDIDATES)), name
+        assert registry.first_chunk(strategy) in (30, 50), name
+
+
+def test_a_new_strategy_is_one_registry_entry(monkeypatch):
+    # what a newcomer adds: one StrategyKind; the config, the builder and the rollout read it
+    always_20 = StrategyKind(
+        "always_20", "the candidate 20 every time",
+        build=lambda horizon, cfg, base, head: Strategy("always_20"),
+        steps=lambda s, features, candidates, key: jnp.full((features["actions"].shape[0],), 20, jnp.int32),
+        horizons=lambda s, candidates: (20,))
+    monkeypatch.setitem(STRATEGIES, "always_20", always_20)
+    cfg = load_config(EvalConfig, None, ['strategies=["fixed-50", "always_20"]'])
+    from bcp_jax.eval.loading import make_strategies
+
+    built = make_strategies(cfg, "flow")
+    assert [s.name for s in built] == ["fixed-50", "always_20"]
+    assert not needs_stochastic_base("always_20")

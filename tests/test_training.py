@@ -240,8 +240,7 @@ def test_a_head_saved_on_another_topology_loads_here(tmp_path):
         params = {{"w": jax.device_put(np.arange(6, dtype=np.float32).reshape(2, 3), other)}}
         checkpoint.write_manifest({str(run_dir)!r}, bcp_jax.BCPConfig())
         manager = checkpoint.manager({str(run_dir)!r})
-        manager.save(4, args=ocp.args.StandardSave({{"params": params}}))
-        manager.wait_until_finished()
+        checkpoint.save_tree(manager, 4, {{"params": params}})
         print("SAVED")
     """)
     os.makedirs(run_dir)

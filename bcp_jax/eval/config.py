@@ -6,7 +6,7 @@ config (`bcp_jax.config.load_config`: a TOML file, then `key=value` overrides, t
 `eval.py compare` evaluates `strategies` side by side; `eval.py sweep` sweeps the first-chunk
 phase of one fixed horizon (`sweep.horizon`). `python eval.py --show-config` lists every key.
 Checks that need nothing but the config run in `validate` (before anything compiles); those that
-need a trained run (its candidates and base) run in `eval.py`.
+need a trained head (its candidates and base) run in `bcp_jax.eval.loading`.
 """
 
 from __future__ import annotations
@@ -17,29 +17,19 @@ import tomllib
 import typing
 from collections.abc import Sequence
 
-from bcp_jax.config import ConfigError, check_choice, check_range
+from bcp_jax.config import ConfigError, check_choice, check_finite_range
+from bcp_jax.eval.registry import PREDICTION_HORIZON, allowed_names, parse_strategy_name
 from bcp_jax.horizons import validate_horizons
 
-PREDICTION_HORIZON = 50  # H of the shipped base policies (checked against the base's spec on load)
-STRATEGY_KINDS = ("fixed-E", "random", "action_trigger", "uncertainty", "aac", "bcp")
-
-
-def parse_strategy_name(key: str, name: str) -> tuple[str, int]:
-    """`"fixed-30"` -> `("fixed", 30)`, `"aac"` -> `("aac", 0)`; a name that is none of
-    STRATEGY_KINDS raises ConfigError naming `key`."""
-    if name.startswith("fixed-"):
-        text = name.split("-", 1)[1]
-        if not text.isdigit() or not 1 <= int(text) <= PREDICTION_HORIZON:
-            raise ConfigError(f"{key}={name!r}: fixed-E needs an integer E in 1..{PREDICTION_HORIZON}, e.g. fixed-30")
-        return "fixed", int(text)
-    if name not in STRATEGY_KINDS:
-        raise ConfigError(f"{key}={name!r} is not allowed; allowed: {', '.join(STRATEGY_KINDS)}")
-    return name, 0
+MAX_SAMPLES = 256
+"""Chunks a sampling strategy may draw per decision (each one is a base-policy call's work)."""
+MAX_SEED = 2**32 - 1
 
 
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
-    """Parameters of the baseline strategies (bcp_jax.strategies)."""
+    """Parameters of the baseline strategies (their rules: bcp_jax.eval.strategies; how each is
+    built from these: bcp_jax.eval.registry)."""
 
     trigger_threshold: float = 0.02
     """action_trigger: replan where consecutive actions of the chunk differ by more than this (m)."""
@@ -53,11 +43,11 @@ class BaselineConfig:
     """aac: movement floor, in stds of the base's demo actions per dimension."""
 
     def validate(self, prefix: str = "baselines") -> None:
-        check_range(f"{prefix}.trigger_threshold", self.trigger_threshold, low=0.0)
-        check_range(f"{prefix}.uncertainty_samples", self.uncertainty_samples, low=2)
-        check_range(f"{prefix}.uncertainty_threshold", self.uncertainty_threshold, low=0.0)
-        check_range(f"{prefix}.aac_samples", self.aac_samples, low=2)
-        check_range(f"{prefix}.aac_alpha", self.aac_alpha, low=0.0)
+        check_finite_range(f"{prefix}.trigger_threshold", self.trigger_threshold, low=0.0)
+        check_finite_range(f"{prefix}.uncertainty_samples", self.uncertainty_samples, low=2, high=MAX_SAMPLES)
+        check_finite_range(f"{prefix}.uncertainty_threshold", self.uncertainty_threshold, low=0.0)
+        check_finite_range(f"{prefix}.aac_samples", self.aac_samples, low=2, high=MAX_SAMPLES)
+        check_finite_range(f"{prefix}.aac_alpha", self.aac_alpha, low=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +60,8 @@ class SweepConfig:
     """Sweep every k-th phase phi = k, 2k, ... (E itself is always included)."""
 
     def validate(self, prefix: str = "sweep") -> None:
-        check_range(f"{prefix}.horizon", self.horizon, low=1, high=PREDICTION_HORIZON)
-        check_range(f"{prefix}.phase_step", self.phase_step, low=1, high=self.horizon)
+        check_finite_range(f"{prefix}.horizon", self.horizon, low=1, high=PREDICTION_HORIZON)
+        check_finite_range(f"{prefix}.phase_step", self.phase_step, low=1, high=self.horizon)
 
     def phases(self) -> list[int]:
         """phase_step, 2 phase_step, ..., and always E."""
@@ -95,9 +85,9 @@ class RenderConfig:
     """GIF frame height (px)."""
 
     def validate(self, prefix: str = "render") -> None:
-        check_range(f"{prefix}.episodes", self.episodes, low=0)
+        check_finite_range(f"{prefix}.episodes", self.episodes, low=0)
         for name in ("width", "height", "gif_width", "gif_height"):
-            check_range(f"{prefix}.{name}", getattr(self, name), low=16, high=2048)
+            check_finite_range(f"{prefix}.{name}", getattr(self, name), low=16, high=2048)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,15 +100,17 @@ class EvalConfig:
     """"clean" or "randomized"."""
     base: str = ""
     """Base policy: a shipped name (flow, act) or an export directory; "" = the bcp_run's own base, else flow."""
+    head: str = ""
+    """The trained head of the "bcp" strategy: a shipped head (e.g. flow/hang_ring) or a train.py output directory; its base, candidates and temperature come with it."""
     bcp_run: str = ""
-    """train.py output directory of a trained head (needed by the "bcp" strategy)."""
+    """train.py output directory of a trained head (the same as head=DIR)."""
     greedy: bool = False
     """BCP picks its most likely horizon; false (the tables' protocol, as the paper): BCP samples at the run's training temperature grpo.temperature."""
     strategies: tuple[str, ...] = ("fixed-20", "fixed-30", "fixed-40", "fixed-50", "random", "action_trigger",
                                    "uncertainty", "aac")
-    """compare: fixed-E (E in 1..50), random, action_trigger, uncertainty, aac, bcp."""
+    """compare: fixed-E (E in 1..50), random, action_trigger, uncertainty, aac, bcp (bcp_jax.eval.registry)."""
     candidates: tuple[int, ...] = (15, 20, 25, 30, 35, 40, 45, 50)
-    """Candidate horizons of the non-fixed strategies (with bcp_run: the run's own candidates instead)."""
+    """Candidate horizons of the non-fixed strategies (with a head: the head's own candidates instead)."""
     episodes: int = 100
     """Instances per strategy (per phase in a sweep); every strategy runs on the same instances."""
     batch_size: int = 100
@@ -147,30 +139,35 @@ class EvalConfig:
                                       f"(or \"all\" alone)")
         check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         if not self.strategies:
-            raise ConfigError(f"{prefix}strategies is empty; allowed: {', '.join(STRATEGY_KINDS)}")
+            raise ConfigError(f"{prefix}strategies is empty; allowed: {allowed_names()}")
         for i, name in enumerate(self.strategies):
-            parse_strategy_name(f"{prefix}strategies[{i}]", name)
+            kind, _ = parse_strategy_name(f"{prefix}strategies[{i}]", name)
+            if kind.needs_head and not self.head_source():
+                raise ConfigError(f"{prefix}strategies has {name!r}, which needs {prefix}head (a shipped head "
+                                  f"such as flow/hang_ring, or a train.py output directory) or {prefix}bcp_run")
         if len(set(self.strategies)) != len(self.strategies):
             raise ConfigError(f"{prefix}strategies={list(self.strategies)} names a strategy twice")
-        if "bcp" in self.strategies and not self.bcp_run:
-            raise ConfigError(f"{prefix}strategies has 'bcp', which needs {prefix}bcp_run (a train.py output directory)")
+        if self.head and self.bcp_run and self.head != self.bcp_run:
+            raise ConfigError(f"{prefix}head={self.head!r} and {prefix}bcp_run={self.bcp_run!r} name two heads; "
+                              "give one")
         try:
             validate_horizons(self.candidates, PREDICTION_HORIZON)
         except ValueError as error:
             raise ConfigError(f"{prefix}candidates={list(self.candidates)}: {error}") from None
-        check_range(f"{prefix}episodes", self.episodes, low=1)
-        check_range(f"{prefix}batch_size", self.batch_size, low=1)
-        check_range(f"{prefix}compile_workers", self.compile_workers, low=0)
-        check_range(f"{prefix}seed", self.seed, low=0)
-        if self.episode_length:
-            check_range(f"{prefix}episode_length", self.episode_length, low=1, high=600)
-        else:
-            check_range(f"{prefix}episode_length", self.episode_length, low=0)
+        check_finite_range(f"{prefix}episodes", self.episodes, low=1, high=1_000_000)
+        check_finite_range(f"{prefix}batch_size", self.batch_size, low=1, high=100_000)
+        check_finite_range(f"{prefix}compile_workers", self.compile_workers, low=0, high=256)
+        check_finite_range(f"{prefix}seed", self.seed, low=0, high=MAX_SEED)
+        check_finite_range(f"{prefix}episode_length", self.episode_length, low=0, high=600)
         for name in ("baselines", "sweep", "render"):
             getattr(self, name).validate(f"{prefix}{name}")
         if self.render.episodes > self.episodes:
             raise ConfigError(f"{prefix}render.episodes={self.render.episodes} must be <= {prefix}episodes="
                               f"{self.episodes} (videos show the evaluation's first instances)")
+
+    def head_source(self) -> str:
+        """The head to evaluate: `head`, else `bcp_run` ("" for none)."""
+        return self.head or self.bcp_run
 
     def task_names(self) -> list[str]:
         """`tasks` with ["all"] expanded (in `envs_mjx.list_tasks()` order)."""

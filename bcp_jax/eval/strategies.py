@@ -1,9 +1,10 @@
-"""Baseline horizon strategies (DESIGN.md section 5; the SR-runtime comparison of paper Fig. 4).
+"""The horizon rules of the baseline strategies (the SR-runtime comparison of paper Fig. 4).
 
 Each strategy reads the same base-policy features as the head — `actions (B, H, d_a)`, and where
 it needs them extra chunk samples `samples (B, K, H, d_a)` (drawn from the base policy with other
 noise: they cost extra inference time, not extra calls) — and returns the number of actions to
-execute, `(B,)` int32, already one of the candidates. All are pure and jit-able.
+execute, `(B,)` int32, already one of the candidates. All are pure and jit-able. Which rule a
+strategy name runs, and with which inputs, is `bcp_jax.eval.registry`.
 
 Heuristic cuts are snapped to the *largest candidate not past the cut* (so the replan happens
 before the flagged step), and clamped to [e_1, e_M].
@@ -92,7 +93,7 @@ def aac_horizon(
     ridge: float = 1e-6,
     min_horizon: int = 2,
 ) -> jax.Array:
-    """Adaptive action chunking by entropy (AAC), as DESIGN.md section 5 specifies it.
+    """Adaptive action chunking by entropy (AAC).
 
     Per step t: H_t = 0.5 (d log(2 pi e) + logdet(Sigma_t + ridge I)) over the samples' continuous
     dims, plus the Bernoulli entropy of the thresholded gripper. Ebar(h) = mean_{t<h} H_t;
@@ -145,13 +146,3 @@ def aac_horizon(
     h_movement = _first_true(cumulative > alpha, horizon - 1) + 2
     return jnp.minimum(horizon, jnp.maximum(h_entropy, h_movement)).astype(jnp.int32)
 
-
-# Strategies that read extra chunk samples drawn with other noise: on a deterministic base (ACT
-# ignores its key) every sample is the same chunk, so they measure nothing and reduce to a fixed
-# rule; tables mark them "n/a" there (see `bcp_jax.base.is_stochastic`).
-SAMPLING_STRATEGIES = ("uncertainty", "aac")
-
-
-def needs_stochastic_base(kind: str) -> bool:
-    """Whether the strategy `kind` (an `evaluation.STRATEGY_NAMES` entry) needs a base that samples."""
-    return kind in SAMPLING_STRATEGIES
