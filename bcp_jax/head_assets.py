@@ -9,6 +9,17 @@
     logits = loaded.head.apply(loaded.params, tokens, actions, velocity)
     # tokens (B, N, d_v), actions (B, H, d_a), velocity (B, H, d_u) -> (B, M-1) continue logits
 
+The manifest (JSON) holds:
+
+    format     "bcp_jax.head/1"
+    name, task "flow/hang_ring", "hang_ring"
+    config     the training BCPConfig (as `bcp_jax.config.to_dict` writes it)
+    base       {"name", "sha256", "spec"}: the base policy the head was trained on
+    training   {"step", "seed", "commit", "archive", "archive_sha256", ...}: the run it came from;
+               `commit` is the commit whose tree holds the run archive (`archive`, with optimizer state)
+    params     {"file", "sha256", "count", "dtype", "shapes": {"params/cls": [1, 1, 256], ...}}
+    reference  optional: per-instance outcomes of the run's own checkpoint (scripts/ship_heads.py)
+
 A shipped head loads as the same `LoadedHead` that `checkpoint.load_head(run_dir)` restores from a
 training run, so evaluation takes either. `params.npz` is an `np.load`-able archive (a ZIP of
 `.npy` files, no pickle) whose keys are the parameter tree's paths joined by "/", e.g.
@@ -33,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bcp_jax.base.export import read_policy_manifest
 from bcp_jax.checkpoint import LoadedHead
 from bcp_jax.config import BCPConfig, ConfigError, from_dict
 from bcp_jax.heads import make_head
@@ -42,6 +54,8 @@ FORMAT = "bcp_jax.head/1"
 PARAMS_FILE = "params.npz"
 MANIFEST_FILE = "manifest.json"
 HEADS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "heads")
+# what loading reads from a manifest, by section
+REQUIRED_KEYS = {"base": ("name", "sha256", "spec"), "training": ("step",), "params": ("sha256", "shapes")}
 # ZIP entries carry a modification time; a fixed one keeps params.npz byte-stable (1980 is the
 # earliest a ZIP can record).
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -172,14 +186,19 @@ def read_head_manifest(directory: str) -> dict:
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise ShippedHeadError(f"{path}: format {found!r}; allowed: {FORMAT!r}")
+    for section, keys in REQUIRED_KEYS.items():
+        missing = [key for key in keys if not isinstance(manifest.get(section), dict) or key not in manifest[section]]
+        if missing:
+            raise ShippedHeadError(f"{path}: {section}.{missing[0]} is missing; a head manifest has "
+                                   + "; ".join(f"{s}: {', '.join(k)}" for s, k in REQUIRED_KEYS.items()))
+    if not isinstance(manifest.get("config"), dict):
+        raise ShippedHeadError(f"{path}: config is missing (the training BCPConfig)")
     return manifest
 
 
 def _check_base(manifest: dict, manifest_path: str) -> None:
     """The base the head was trained on must be the shipped base of that name, byte for byte: a
     head is only meaningful on the features of the exact base policy it learned from."""
-    from bcp_jax.base.export import read_policy_manifest
-
     base = manifest.get("base", {})
     name, trained_sha = base.get("name"), base.get("sha256")
     try:
@@ -192,7 +211,8 @@ def _check_base(manifest: dict, manifest_path: str) -> None:
                                f"but the shipped {name!r} base has sha256 {shipped.get('sha256')}; "
                                "allowed: a head trained on the shipped base")
     if base.get("spec") != shipped.get("spec"):
-        raise ShippedHeadError(f"{manifest_path}: base spec differs from the shipped {name!r} base's spec")
+        raise ShippedHeadError(f"{manifest_path}: base.spec differs from the shipped {name!r} base's spec; "
+                               "allowed: the spec of the base the head was trained on")
 
 
 def _check_params(flat: Mapping[str, np.ndarray], manifest: dict, config: BCPConfig, params_path: str) -> None:
@@ -257,38 +277,3 @@ def load_shipped_head(name: str, heads_dir: str = HEADS_DIR) -> LoadedHead:
     {"params": {...}}; `head.apply(params, tokens (B, N, d_v), actions (B, H, d_a), velocity
     (B, H, d_u))` gives `(B, M-1)` continue logits. Raises ShippedHeadError (one line)."""
     return load_head_dir(shipped_head_dir(name, heads_dir))
-
-
-# ----------------------------------------------------------------------------- reference outcomes
-
-
-def reference_outcomes(loaded: LoadedHead, instances: int, episode_length: int = 0, seed: int = 0,
-                       setting: str = "clean") -> dict[str, list]:
-    """Per-instance outcomes of `loaded` evaluated as `eval.py compare` does (the head samples at its
-    training temperature, no phase shift) on the instances `eval.py compare --episodes instances
-    --seed seed` draws, episodes of `episode_length` steps (0: the task's own limit):
-    {"success" (n,), "calls" (n,), "executed_steps" (n,), "steps_chosen" (n, D) the horizon of
-    every decision slot, 0 after the episode ended}. Deterministic for the
-    same parameters, so a shipped head and the run checkpoint it came from give the same lists."""
-    import envs_mjx
-    from bcp_jax.eval.config import EvalConfig
-    from bcp_jax.eval.loading import load_base
-    from bcp_jax.eval.registry import first_chunk, kind_named
-    from bcp_jax.eval.strategy_rollout import make_strategy_rollout
-
-    config = loaded.config
-    policy = load_base(config.base_policy)
-    env = envs_mjx.make(config.task, setting, **({"episode_length": episode_length} if episode_length else {}))
-    # built by the strategy registry, as `eval.py compare` builds it (sampling, not greedy)
-    strategy = kind_named("bcp").build(policy.spec.horizon, EvalConfig(greedy=False), config.base_policy, loaded)
-    phase = first_chunk(strategy)  # no phase shift: the first chunk is the head's own choice
-    run = make_strategy_rollout(env, policy.apply, policy.params, strategy, config.horizons.candidates,
-                                phase_values=[phase])
-    keys = jax.random.key_data(jax.random.split(jax.random.key(seed), instances))  # eval.py's instances
-    out = jax.device_get(run(keys, jnp.full((instances,), phase, jnp.int32)))
-    return {
-        "success": np.asarray(out["success"]).astype(int).tolist(),
-        "calls": np.asarray(out["calls"]).astype(int).tolist(),
-        "executed_steps": np.asarray(out["executed_steps"]).astype(int).tolist(),
-        "steps_chosen": np.asarray(out["steps_chosen"]).astype(int).tolist(),
-    }

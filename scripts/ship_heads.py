@@ -11,10 +11,13 @@ that last changed the archive, the archive's and params.npz's sha256, parameter 
   python scripts/ship_heads.py --references        # also record reference outcomes (see below)
   python scripts/ship_heads.py flow/hang_ring --heads-dir /tmp/heads   # one head, elsewhere
 
-`--references` evaluates the *archive's* checkpoint (not params.npz) on a few short episodes and
+`--references` evaluates the *archive's* checkpoint (not params.npz) on a few whole episodes and
 records the per-instance outcomes in the manifest of the heads in REFERENCE_HEADS (or those named),
 so tests/test_shipped_heads.py can show that the shipped file behaves exactly as the run did.
 Reference outcomes recorded earlier are kept while params.npz stays the same.
+
+The archives leave the tree once their heads are shipped; each head's manifest names the commit
+whose tree still holds its archive (`training.commit`), where this script runs again.
 """
 from __future__ import annotations
 
@@ -25,12 +28,19 @@ import subprocess
 import sys
 import tempfile
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+import envs_mjx  # noqa: E402
 from bcp_jax import checkpoint, head_assets  # noqa: E402
 from bcp_jax.base.export import read_policy_manifest  # noqa: E402
-from bcp_jax.config import to_dict  # noqa: E402
+from bcp_jax.config import BCPConfig, from_dict, to_dict  # noqa: E402
+from bcp_jax.eval.outcomes import reference_outcomes  # noqa: E402
 from bcp_jax.io import atomic_write_json, sha256_bytes, sha256_file, versions  # noqa: E402
 
 RUNS = "docs/results/runs"
@@ -65,6 +75,9 @@ def git(*args: str) -> str:
 
 def training_commit(archive: str) -> str:
     """The commit that last changed the run's archive: the one whose tree holds the trained run."""
+    if not os.path.isfile(os.path.join(ROOT, archive)):
+        raise ShipError(f"{archive} is not in this checkout; run this in the tree of the commit that "
+                        "the head's manifest names (training.commit)")
     if git("status", "--porcelain", "--", archive):
         raise ShipError(f"{archive} differs from the committed archive; ship only committed runs")
     commit = git("log", "-1", "--format=%H", "--", archive)
@@ -89,13 +102,6 @@ def load_archived_head(run_dir: str) -> checkpoint.LoadedHead:
     """The final head of an unpacked run archive, as a `LoadedHead`. The archives hold run format
     2 (one orbax item: the TrainState), which is read here directly, so shipping does not depend on
     which run formats the current checkpoint code restores."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-    import orbax.checkpoint as ocp
-
-    from bcp_jax.config import BCPConfig, from_dict
-
     manifest = checkpoint.read_manifest(run_dir)
     if manifest.get("format_version") != ARCHIVE_FORMAT_VERSION:
         raise ShipError(f"{run_dir}: run format_version {manifest.get('format_version')!r}; "
@@ -160,12 +166,10 @@ def head_manifest(name: str, loaded, flat: dict, params_sha: str, archive: str, 
 
 def compute_reference(loaded) -> dict:
     """Reference outcomes of the run's own checkpoint (`loaded` from the archive)."""
-    import envs_mjx
-
     # the length written out, so the reference does not move if a task's default ever does
     settings = {**REFERENCE, "episode_length": REFERENCE["episode_length"]
                 or envs_mjx.default_config(loaded.config.task, REFERENCE["setting"]).episode_length}
-    outcomes = head_assets.reference_outcomes(loaded, **settings)
+    outcomes = reference_outcomes(loaded, **settings)
     return {**settings, "temperature": loaded.config.grpo.temperature, "greedy": False,
             "computed_from": "the run archive's checkpoint", "versions": versions(), "outcomes": outcomes}
 
@@ -206,7 +210,10 @@ def ship(name: str, heads_dir: str, with_reference: bool, log=print) -> dict:
                 reference = None
     manifest = head_manifest(name, loaded, flat, params_sha, archive, commit, base_manifest, reference)
     atomic_write_json(os.path.join(target, head_assets.MANIFEST_FILE), manifest)
-    head_assets.load_head_dir(target)  # what was written verifies
+    shipped = head_assets.load_head_dir(target)  # what was written verifies, and holds the run's values
+    if head_assets.flatten_params(shipped.params).keys() != flat.keys() or not all(
+            np.array_equal(value, flat[key]) for key, value in head_assets.flatten_params(shipped.params).items()):
+        raise ShipError(f"{params_path} does not read back as the run's parameters")
     log(f"{name}: step {loaded.step}, {manifest['params']['count']} parameters, "
         f"{os.path.getsize(params_path) / 1e6:.2f} MB{' (unchanged)' if unchanged else ''}"
         f"{', reference outcomes recorded' if with_reference else ''}")

@@ -2,10 +2,11 @@
 mismatched head is refused in one line, and a shipped head behaves exactly as the run it came from.
 
 The last part evaluates flow/hang_ring and act/hang_ring from their params.npz on the instances
-whose per-instance outcomes `scripts/ship_heads.py --references` recorded from the *run archive's*
-checkpoint (successes, calls, and the horizon sampled at every decision). One session-scoped
-fixture compiles the two rollouts (about a minute each on 2 CPU cores); the episodes take seconds.
-The other tests compile nothing.
+whose per-instance outcomes (successes, calls, and the horizon sampled at every decision)
+`scripts/ship_heads.py --references` recorded from the *run archive's* checkpoint, with the same
+function, `bcp_jax.eval.outcomes.reference_outcomes`. One session-scoped fixture compiles the two
+rollouts (about a minute each on 2 CPU cores; the episodes take seconds). The other tests compile
+nothing.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ from bcp_jax import head_assets
 from bcp_jax.base.export import read_policy_manifest
 from bcp_jax.checkpoint import LoadedHead
 from bcp_jax.config import ConfigError
+from bcp_jax.eval.outcomes import reference_outcomes
 from bcp_jax.head_assets import ShippedHeadError, list_shipped_heads, load_head_dir, load_shipped_head
-from bcp_jax.io import sha256_bytes, sha256_file
+from bcp_jax.io import sha256_bytes, sha256_file, versions
 
 HEADS = ("act/hang_ring", "act/press_buttons", "act/put_in_basket", "flow/hang_ring", "flow/peg_insert",
          "flow/place_pad", "flow/press_buttons", "flow/put_in_basket", "flow/stack_blocks")
+# the heads whose manifests record reference outcomes (scripts/ship_heads.py REFERENCE_HEADS)
 REFERENCE_HEADS = ("flow/hang_ring", "act/hang_ring")
 
 
@@ -127,16 +130,18 @@ def test_a_manifest_of_another_format_is_refused(head_copy):
 # ----------------------------------------------------------------------------- the same as the run
 
 
+def _outcomes_of_shipped(name: str) -> tuple[dict, dict]:
+    """(the manifest's reference, the outcomes of the shipped params.npz with its settings)."""
+    loaded = load_shipped_head(name)
+    reference = loaded.manifest["reference"]
+    settings = {key: reference[key] for key in ("instances", "episode_length", "seed", "setting")}
+    return reference, reference_outcomes(loaded, **settings)
+
+
 @pytest.fixture(scope="session")
 def shipped_outcomes():
-    """Outcomes of each reference head from its params.npz, with its manifest's reference settings."""
-    outcomes = {}
-    for name in REFERENCE_HEADS:
-        loaded = load_shipped_head(name)
-        reference = loaded.manifest["reference"]
-        settings = {key: reference[key] for key in ("instances", "episode_length", "seed", "setting")}
-        outcomes[name] = (reference, head_assets.reference_outcomes(loaded, **settings))
-    return outcomes
+    """Outcomes of each reference head: one rollout compile per head, nearly all of the time."""
+    return {name: _outcomes_of_shipped(name) for name in REFERENCE_HEADS}
 
 
 @pytest.mark.parametrize("name", REFERENCE_HEADS)
@@ -145,4 +150,6 @@ def test_a_shipped_head_reproduces_its_run_instance_by_instance(shipped_outcomes
     assert reference["computed_from"] == "the run archive's checkpoint"
     assert reference["temperature"] == load_shipped_head(name).config.grpo.temperature and not reference["greedy"]
     for key in ("success", "calls", "executed_steps", "steps_chosen"):
-        assert found[key] == reference["outcomes"][key], (name, key)
+        # the libraries are named: other jax/mujoco versions may compute other (equally valid) episodes
+        assert found[key] == reference["outcomes"][key], (name, key, "recorded with", reference["versions"],
+                                                          "running", versions())

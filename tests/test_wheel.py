@@ -38,7 +38,7 @@ def _tree_files() -> list[str]:
 
 def _installed_path(name: str) -> str | None:
     """Where a tree file lands in the wheel (None: not installed)."""
-    if name.startswith("configs/") and name.endswith(".toml"):
+    if name.startswith("configs/") and name.endswith((".toml", ".py")):
         return "bcp_jax/" + name  # the package bcp_jax.configs is configs/
     if name.startswith(("bcp_jax/", "envs_mjx/")) and (name.endswith(".py") or name.startswith(
             ("bcp_jax/assets/", "envs_mjx/assets/"))):
