@@ -2,7 +2,9 @@
 
     python experiments/report.py --results-md docs/RESULTS.md
 
-writes every line of docs/RESULTS.md from the committed results JSON (experiments/results_doc.py).
+writes every line of docs/RESULTS.md from the committed results JSON (experiments/results_doc.py),
+and with it the aggregate over tasks, docs/results/aggregate.json and aggregate.png
+(experiments/aggregate.py).
 The helpers: `write_section` puts a script's markdown between `<!-- section: NAME -->` and
 `<!-- /section: NAME -->` of a file of the user's choosing (the long per-script tables), so
 rerunning a script rewrites its section and leaves the rest alone; `rerun_command`, `write_json`,
@@ -96,7 +98,8 @@ def sr_ci(row: dict) -> str:
 
 def main(argv=None) -> int:
     """`python experiments/report.py --results-md docs/RESULTS.md`: the whole of docs/RESULTS.md
-    (experiments/results_doc.py)."""
+    (experiments/results_doc.py), which calls experiments/aggregate.py for its "Aggregate" section
+    and rewrites docs/results/aggregate.json (aggregate.png too, unless --no-figures)."""
     import sys
 
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

@@ -3,7 +3,9 @@
     python experiments/report.py --results-md docs/RESULTS.md
 
 The sections: setup; the main table (six flow tasks, clean and randomized) with its paired tests;
-a fixed horizon selected on one held-out set and tested on the other; the ACT base; the ablations
+a fixed horizon selected on one held-out set and tested on the other; the aggregate over tasks
+(interquartile mean, stratified bootstrap, probability of improvement: experiments/aggregate.py,
+which also writes docs/results/aggregate.json and aggregate.png); the ACT base; the ablations
 (paper Tables 5 and 8) beside the paper's numbers; the phase shift (paper Table 1); the training
 curves; the claims against the paper; provenance; how to reproduce. Every p-value is shown raw
 and Holm-adjusted within its family (bcp_jax.stats.holm); each table names its family. The
@@ -370,6 +372,52 @@ def selected_e(flow: dict, act: dict, results: str, families: dict) -> tuple[lis
                              "fixed_sr": r["fixed"]["success_rate"] if r["fixed"] else None} for r in rows_out]}
 
 
+def aggregate_lines(agg: dict, png: str, md_dir: str) -> list[str]:
+    """The aggregate over the six flow tasks (experiments/aggregate.py): IQM success, the IQM
+    difference and P(BCP > other), each with its 95 % stratified-bootstrap interval."""
+    from experiments.aggregate import COMPARATORS, LABELS, STRATEGIES
+
+    def ci(x: dict, key: str = "estimate", scale: float = 100, signed: bool = False) -> str:
+        f = (lambda v: f"{scale * v:+.1f}") if signed else (lambda v: f"{scale * v:.1f}" if scale == 100 else f"{v:.2f}")
+        return f"{f(x[key])} [{f(x['lo'])}, {f(x['hi'])}]"
+
+    settings = agg["settings"]
+    first = next(iter(settings.values()))
+    n_tasks, n_inst = len(first["tasks"]), sorted({v["instances"] for v in first["tasks"].values()})
+    lines = [f"Flow base, {n_tasks} tasks, {agg['training_seeds']}, test instances only: clean on eval seed 2000 "
+             "(the second held-out set), randomized on eval seed 1000 (there is no second randomized set). Selected E: "
+             "the fixed horizon picked per task on clean seed 1000, as in the [selected-E table](#selected-e) (never "
+             "on a test set). Score of a (task, run): its success rate over the task's "
+             f"{'/'.join(map(str, n_inst))} test instances (an episode is 0 or 1, so an IQM over episodes would be "
+             f"degenerate); IQM: the mean of the middle half of the (task, run) scores (with {n_tasks} scores the "
+             f"middle {n_tasks - 2 * int(0.25 * n_tasks)}). Intervals: 95 % percentile intervals of {agg['n_boot']} "
+             "replicates of a bootstrap stratified by task (instances redrawn within each task, the same instances for "
+             "every strategy; training runs redrawn within a task that has several). P(BCP > other): per task the share "
+             "of (BCP run, other run) pairs where BCP's success rate is higher, ties half, averaged over tasks (with one "
+             "seed: the share of tasks BCP wins).", "",
+             "| setting | " + " | ".join(f"{LABELS[s]} IQM %" for s in STRATEGIES) + " | " +
+             " | ".join(f"BCP - {LABELS[c]} (points)" for c in COMPARATORS) + " | " +
+             " | ".join(f"P(BCP > {LABELS[c]})" for c in COMPARATORS) + " |",
+             "| --- " * (1 + len(STRATEGIES) + 2 * len(COMPARATORS)) + "|"]
+    for setting, a in settings.items():
+        lines.append(f"| {setting} | " + " | ".join(ci(a["iqm"][s]) for s in STRATEGIES) + " | " +
+                     " | ".join(ci(a["iqm_difference"][c], signed=True) for c in COMPARATORS) + " | " +
+                     " | ".join(ci(a["probability_of_improvement"][c], "probability", 1) for c in COMPARATORS) + " |")
+    verdict = []
+    for c in COMPARATORS:
+        excl = [st for st, a in settings.items() if a["iqm_difference"][c]["lo"] > 0]
+        incl = [st for st in settings if st not in excl]
+        verdict.append(f"against {LABELS[c]} the IQM difference's interval excludes zero in "
+                       f"{' and '.join(excl) or 'no setting'}" + (f" and includes it in {' and '.join(incl)}" if incl else ""))
+    text = "; ".join(verdict)
+    lines += ["", text[:1].upper() + text[1:] + "."]
+    if os.path.exists(png):
+        lines += ["", f"![IQM success, IQM difference and probability of improvement]({rel(os.path.abspath(png), md_dir)})"]
+    lines += ["", f"Made by `{agg['command']}` (report.py rewrites it too); per-task rates, picks, sources and the "
+              "means in `docs/results/aggregate.json`.", ""]
+    return lines
+
+
 def ablation_tables(results: str, families: dict) -> tuple[list[str], dict]:
     """Tables 5 and 8 on flow hang_ring at the paper's scale: each row's head against the default
     head, clean pooled over both held-out sets (400 instances) and randomized (200)."""
@@ -679,6 +727,12 @@ def build(results: str = RESULTS, md_path: str = "docs/RESULTS.md", figures: boo
     act_lines, act = main_tables(act_raw, "act", ACT_TASKS, results, md_dir,
                                  os.path.join(results_abs, "act"), families, "act-base")
     sel_lines, sel = selected_e(flow, act, results, families)
+    from experiments import aggregate
+
+    agg = aggregate.run(results)
+    agg_png = os.path.join(results, "aggregate.png")
+    if figures:
+        aggregate.plot(agg, agg_png)
     headline_png = os.path.join(results, "main", "headline_clean.png")
     if figures:
         plot_headline(flow, sel, headline_png)
@@ -695,6 +749,8 @@ def build(results: str = RESULTS, md_path: str = "docs/RESULTS.md", figures: boo
              '<a id="main-table"></a>', "## Main result: flow base, six tasks (paper Tables 2, 9; Fig. 4)", "",
              devices_line(flow), "", *flow_lines,
              '<a id="selected-e"></a>', "## A fixed horizon selected without the test set", "", *sel_lines,
+             '<a id="aggregate"></a>', "## Aggregate over tasks (interquartile mean, Agarwal et al. 2021)", "",
+             *aggregate_lines(agg, agg_png, md_dir),
              '<a id="act-base"></a>', "## Another base: ACT, three tasks", "", devices_line(act), "", *act_lines,
              '<a id="ablations"></a>', "## Ablations: paper Tables 5 and 8 (hang_ring)", "", *abl_lines,
              '<a id="phase-shift"></a>', "## Phase shift (paper Table 1)", "", *ph_lines,
@@ -710,7 +766,7 @@ def build(results: str = RESULTS, md_path: str = "docs/RESULTS.md", figures: boo
              "`python experiments/report.py --results-md docs/RESULTS.md`."]
     text = "\n".join(lines).rstrip() + "\n"
     summary = {"families": {k: f.summary() for k, f in families.items()}, "claims": claim_list,
-               "selected_e": sel, "ablations": abls, "archive_commit": ARCHIVE_COMMIT}
+               "selected_e": sel, "ablations": abls, "archive_commit": ARCHIVE_COMMIT, "aggregate": agg}
     return text, summary
 
 
@@ -751,6 +807,9 @@ def main(argv=None) -> int:
     os.makedirs(os.path.dirname(os.path.abspath(args.results_md)), exist_ok=True)
     with open(args.results_md, "w") as fh:
         fh.write(text)
+    from experiments.report import write_json
+
+    write_json(os.path.join(args.results, "aggregate.json"), summary.pop("aggregate"))
     with open(args.summary or os.path.join(args.results, "results_summary.json"), "w") as fh:
         json.dump(summary, fh, indent=1, default=str)
     if args.headline:
