@@ -527,6 +527,5 @@ def test_results_md_is_generated_whole_from_the_committed_results():
     # the selected-E comparator is picked on seed 1000 and reported on seed 2000
     hang = next(r for r in summary["selected_e"]["rows"] if (r["base"], r["task"], r["setting"]) == ("flow", "hang_ring", "clean"))
     assert hang["pick"] == "fixed-40" and "seed2000" in hang["source"]
-    lowered = text.lower()
-    for word in ("session", "sitting", "dev cpu", "design.md", "../shared", "issue"):
-        assert word not in lowered, word
+    from test_repo_words import hits_in  # the one list of words the repository does not use
+    assert not hits_in(text)
