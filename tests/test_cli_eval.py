@@ -216,10 +216,9 @@ def test_sweep_of_two_phases(tmp_path):
 def test_compare_of_a_shipped_head_on_its_own_base(tmp_path):
     from bcp_jax.eval.loading import shipped_head_names
 
-    names = shipped_head_names()
-    if not names:
-        pytest.skip("no shipped heads in this install")
-    name = names[0]
+    name = "flow/place_pad"  # a head on its own task
+    if name not in shipped_head_names():
+        pytest.skip(f"{name} is not shipped in this install")
     out = tmp_path / "shipped"
     argv = ["compare", "--head", name, "--tasks", "place_pad", "--episode-length", "40", "--strategies", "bcp",
             "--episodes", "1", "--batch-size", "1", "--out", str(out)]
@@ -228,5 +227,4 @@ def test_compare_of_a_shipped_head_on_its_own_base(tmp_path):
     assert results["base"] == name.split("/")[0] and results["config"]["head"] == name  # the head's own base
     (row,) = results["tasks"]["place_pad"]["rows"]
     assert row["kind"] == "bcp" and row["trainable_params"] > 0
-    assert eval_cli.main([*argv[:-2], "--base", "act" if results["base"] != "act" else "flow", "--out",
-                          str(tmp_path / "never")]) == 2  # another base: refused, naming the head's own
+    assert eval_cli.main([*argv[:-2], "--base", "act", "--out", str(tmp_path / "never")]) == 2  # not its base

@@ -158,7 +158,7 @@ def test_registry_names_parse_and_label():
 
 def test_every_entry_builds_and_its_rule_runs_on_a_chunk():
     # each rule on the same base features, as the rollout calls it: (B,) int32 within its horizons
-    cfg = EvalConfig(baselines=EvalConfig().baselines)
+    cfg = EvalConfig()
     key = jax.random.key(0)
     actions = jnp.asarray(np.stack([_chunk_with_jump(20)] * 2))  # (2, 50, 5)
     for name, kind in STRATEGIES.items():

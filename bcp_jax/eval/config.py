@@ -99,13 +99,13 @@ class EvalConfig:
     setting: str = "clean"
     """"clean" or "randomized"."""
     base: str = ""
-    """Base policy: a shipped name (flow, act) or an export directory; "" = the bcp_run's own base, else flow."""
+    """Base policy: a shipped name (flow, act) or an export directory; "" = the head's own base, else flow (a head is evaluated on its own base only)."""
     head: str = ""
     """The trained head of the "bcp" strategy: a shipped head (e.g. flow/hang_ring) or a train.py output directory; its base, candidates and temperature come with it."""
     bcp_run: str = ""
     """train.py output directory of a trained head (the same as head=DIR)."""
     greedy: bool = False
-    """BCP picks its most likely horizon; false (the tables' protocol, as the paper): BCP samples at the run's training temperature grpo.temperature."""
+    """BCP picks its most likely horizon; false (the tables' protocol, as the paper): BCP samples at the head's training temperature grpo.temperature."""
     strategies: tuple[str, ...] = ("fixed-20", "fixed-30", "fixed-40", "fixed-50", "random", "action_trigger",
                                    "uncertainty", "aac")
     """compare: fixed-E (E in 1..50), random, action_trigger, uncertainty, aac, bcp (bcp_jax.eval.registry)."""

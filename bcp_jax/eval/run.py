@@ -65,6 +65,10 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
             head_config = head.config
         else:
             head_config = load_head_config(source, key)
+    if head_config is not None and command == "compare" and head_config.task not in cfg.task_names():
+        # allowed (the head reads features, not the task), but rarely what was meant
+        print(f"note: {key}={source!r} was trained on task {head_config.task!r}; evaluating it on "
+              f"{', '.join(cfg.task_names())}", flush=True)
     candidates = head_config.horizons.candidates if head_config is not None else cfg.candidates
     base = resolve_base(cfg, head_config)
     policy = load_base(base)
