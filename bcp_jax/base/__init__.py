@@ -11,7 +11,6 @@ from bcp_jax.base.protocol import (
     BasePolicy,
     BasePolicyFn,
     PolicySpec,
-    action_scale,
     check_observation,
     check_policy_output,
     check_spec_matches,
@@ -23,7 +22,7 @@ from bcp_jax.base.config import BaseTrainConfig, DemoConfig, ModelConfig, load_b
 from bcp_jax.base.bc import BaseModel, TrainState, dataset_stats, make_base_model, make_train_chunk, policy_params
 from bcp_jax.base.flow_policy import FlowPolicyNet, flow_matching_loss, make_flow_policy
 from bcp_jax.base.act_policy import ACTPolicyNet, chunk_l1_loss, make_act_policy
-from bcp_jax.base.export import export_policy, load_policy, read_policy_manifest, resolve_policy_path
+from bcp_jax.base.export import action_scale, export_policy, load_policy, read_policy_manifest, resolve_policy_path
 from bcp_jax.base.demos import DemoSet, collect_demos, load_demos
 
 __all__ = [

@@ -277,3 +277,34 @@ def vmappable(policy: BasePolicy):
         return {k: v[0] for k, v in out.items()}
 
     return fn
+
+
+def action_scale(policy: BasePolicy | str | os.PathLike) -> np.ndarray:
+    """Per-dimension std of the demo actions the base was trained on, ``(d_a,)`` float32.
+
+    The base's own normalisation statistic ``stats["action_std"]`` (``bc.dataset_stats``, floored
+    at ``bc.MIN_STD``). ``policy`` is an in-memory :class:`BasePolicy` whose params hold
+    ``{"stats": ...}`` (a trained ``policy_params``), or the name or directory of an exported
+    artifact (``"flow"``, ``"act"``, a path), read from its manifest's ``"stats"``. A policy
+    returned by ``load_policy`` has ``params == {}``: pass its name or directory instead.
+    Raises ``ValueError`` naming the source when the statistic is absent or malformed.
+    """
+    if isinstance(policy, BasePolicy):
+        stats = policy.params.get("stats") if isinstance(policy.params, Mapping) else None
+        if stats is None:
+            raise ValueError(
+                f"base policy (kind {policy.spec.kind!r}) carries no params['stats'] (an exported artifact "
+                "loaded with load_policy has params == {}); pass the artifact's name or directory, e.g. "
+                "action_scale('flow'), to read the stats from its manifest")
+        where, action_dim = "policy.params['stats']", policy.spec.action_dim
+    else:
+        where = os.path.join(resolve_policy_path(os.fspath(policy)), "manifest.json")
+        manifest = read_policy_manifest(os.fspath(policy))
+        stats, action_dim = manifest.get("stats", {}), int(manifest["spec"]["action_dim"])
+    if "action_std" not in stats:
+        raise ValueError(f"{where} has no 'action_std' (has {sorted(stats)}); the base's action statistics "
+                         "are needed to normalise actions (export the base with its training stats)")
+    scale = np.asarray(stats["action_std"], np.float32)
+    if scale.shape != (action_dim,) or not np.all(np.isfinite(scale) & (scale > 0)):
+        raise ValueError(f"{where}: action_std {scale.tolist()} must be {action_dim} positive finite numbers")
+    return scale
