@@ -32,12 +32,8 @@ from bcp_jax.base.export import read_policy_manifest  # noqa: E402
 from bcp_jax.base.protocol import PolicySpec, is_stochastic  # noqa: E402
 from bcp_jax.figures import set_runtime_axis  # noqa: E402
 
-try:  # the evaluation library (bcp_jax/eval/)
-    from bcp_jax.eval.registry import needs_stochastic_base  # noqa: E402
-    from bcp_jax.eval.runtime import estimated_runtime  # noqa: E402
-except ImportError:  # before it moved there
-    from bcp_jax.evaluation import estimated_runtime  # noqa: E402
-    from bcp_jax.strategies import needs_stochastic_base  # noqa: E402
+from bcp_jax.eval.registry import needs_stochastic_base  # noqa: E402
+from bcp_jax.eval.runtime import estimated_runtime  # noqa: E402
 from bcp_jax.stats import mcnemar  # noqa: E402
 from experiments.report import pct, rerun_command, sr_ci, write_json, write_section  # noqa: E402
 
