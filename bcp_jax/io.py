@@ -56,3 +56,34 @@ def sha256_file(path: str) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def code_commit() -> str:
+    """The git commit of the bcp-jax tree this code runs from: ``$BCP_COMMIT`` if set (a copied tree
+    without ``.git``), else ``git rev-parse HEAD`` beside this package (with ``+dirty`` when the
+    tracked files differ from it), else ``"unknown"`` (an installed wheel)."""
+    import subprocess
+
+    if os.environ.get("BCP_COMMIT"):
+        return os.environ["BCP_COMMIT"]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def provenance(argv: list[str] | None = None) -> dict:
+    """Where a result came from, recorded as data in every result file: the accelerator (or CPU)
+    model, the UTC date and time, the code commit, the command line and the library versions."""
+    import sys
+    import time
+
+    argv = list(sys.argv if argv is None else argv)
+    return {"device": jax.devices()[0].device_kind, "device_count": jax.device_count(),
+            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": code_commit(),
+            "command": " ".join([os.path.basename(argv[0]), *argv[1:]]) if argv else "", "versions": versions()}

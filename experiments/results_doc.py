@@ -559,16 +559,20 @@ def provenance(results: str, md_dir: str) -> list[str]:
         if os.path.basename(folder) in SETTINGS:
             folder = os.path.dirname(folder)
         strategies = ", ".join(sorted({mr.canonical(r) for e in d.get("tasks", {}).values() for r in e["rows"]}))
-        key = (folder, d.get("device_kind") or "not recorded", c.get("batch_size"), c.get("seed"), strategies)
+        made = d.get("provenance", {})  # written by every evaluation since provenance became data
+        key = (folder, made.get("device") or d.get("device_kind") or "not recorded", c.get("batch_size"),
+               c.get("seed"), strategies, made["date"][:10] if "date" in made else "not recorded",
+               made["commit"][:12] if "commit" in made else "not recorded", f"`{made['command']}`" if made.get("command")
+               else "`eval.py compare` (config in the JSON)")
         groups.setdefault(key, []).append(c.get("setting"))
     lines = ["From each results JSON (settings folded into one row where all else agrees). The files record "
-             "the device, the eval subcommand and its full config; they do not record a date or the code "
-             "commit.", "",
+             "the device, the eval subcommand and its full config; files written before evaluations recorded "
+             "their provenance say \"not recorded\" for the date, the commit and the command line.", "",
              "| results (under docs/results/) | settings | device | batch | eval seed | strategies | date | commit "
              "| command |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for (folder, device, batch, seed, strategies), settings in groups.items():
+    for (folder, device, batch, seed, strategies, date, commit, command), settings in groups.items():
         lines.append(f"| `{folder}` | {', '.join(s for s in SETTINGS if s in settings)} | {device} | {batch} | {seed} | "
-                     f"{strategies} | not recorded | not recorded | `eval.py compare` (config in the JSON) |")
+                     f"{strategies} | {date} | {commit} | {command} |")
     sweep = os.path.join(results, "base_quality/base_quality.json")
     if os.path.exists(sweep):
         with open(sweep) as fh:

@@ -15,6 +15,7 @@ import numpy as np
 
 from bcp_jax.config import ConfigError, to_dict
 from bcp_jax.eval.config import EvalConfig
+from bcp_jax.io import provenance
 
 COMMANDS = ("compare", "sweep")
 
@@ -82,6 +83,7 @@ def evaluate(command: str, cfg: EvalConfig) -> dict:
     # which artifact, exactly: rows of separate evaluations are paired only on the same base
     results = {"command": command, "config": to_dict(cfg), "base": base,
                "base_sha256": read_policy_manifest(base).get("sha256"), "device_kind": device,
+               "provenance": provenance(),
                "candidates": list(candidates),
                "bcp_run_config": to_dict(head_config) if head_config is not None else None, "tasks": {}}
     overrides = {"episode_length": cfg.episode_length} if cfg.episode_length else {}
