@@ -166,6 +166,9 @@ def test_compare_writes_rows_table_and_videos(tmp_path, monkeypatch):
         (False, ["fixed-50"]), (False, ["fixed-50", "random"]), (True, ["fixed-50", "random"])]
     assert results == saved[-1]
     assert results["command"] == "compare" and results["base"] == "flow"
+    made = results["provenance"]  # where the numbers came from, as data
+    assert made["device"] == "cpu" and made["commit"] and made["date"].endswith("Z")
+    assert set(made["versions"]) >= {"jax", "mujoco", "flax"}
     assert results["config"]["episode_length"] == 40 and results["config"]["strategies"] == ["fixed-50", "random"]
     task = results["tasks"]["place_pad"]
     assert task["episode_length"] == 40 and task["paired"] == []  # no bcp row: no paired test
