@@ -53,6 +53,7 @@ DAMAGED = "damaged_checkpoints"
 SUPERSEDED = "superseded_checkpoints"
 PREVIOUS_RUNS = "previous_runs"
 FORMAT_VERSION = 3  # 3: a digest item in every checkpoint, the whole run config in the manifest
+UNVERIFIED_FORMAT_VERSION = 2  # runs with no digest (the committed result runs): load_head reads them, saying so
 KEEP = 3  # checkpoints kept per run (plus, always, the newest verified one)
 # The config keys a resumed run may change: how long it runs, how often it saves, and where its
 # directory is (an archive unpacked elsewhere). Anything else would make a different run.
@@ -157,7 +158,8 @@ def history_in(run_dir: str) -> list[str]:
     for name, what in ((CHECKPOINTS, "checkpoints"), (DAMAGED, "set-aside checkpoints")):
         directory = os.path.join(run_dir, name)
         entries = sorted(os.listdir(directory)) if os.path.isdir(directory) else []
-        entries = [e for e in entries if not e.startswith(".")]
+        # a checkpoints/ entry that is not a step is a write a kill interrupted: nothing to carry on
+        entries = [e for e in entries if not e.startswith(".") and (name != CHECKPOINTS or e.isdigit())]
         if entries:
             found.append(f"{name}/ ({len(entries)} {what}: {', '.join(entries[:4])}{', ...' if len(entries) > 4 else ''})")
     return found
@@ -233,8 +235,9 @@ def _check_digests(tree: dict, digest: Any, parts: tuple[str, ...] | None = None
 def manager(out_dir: str) -> ocp.CheckpointManager:
     """The orbax manager of `<out_dir>/checkpoints`. It deletes nothing itself: `save_state`
     prunes only after the new checkpoint has been read back, so a verified one always survives."""
-    return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)),
-                                 options=ocp.CheckpointManagerOptions(max_to_keep=None, create=True))
+    with quiet_orbax():  # it reads every step's metadata: a damaged one is reported by the restore
+        return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)),
+                                     options=ocp.CheckpointManagerOptions(max_to_keep=None, create=True))
 
 
 def _to_tree(state) -> dict:
@@ -247,12 +250,33 @@ def _to_tree(state) -> dict:
     }
 
 
+def _drop_closed_loop_errors(hook):
+    """A `sys.unraisablehook` that drops "Event loop is closed" from tensorstore's threads: when a
+    restore fails, orbax closes its asyncio loop while reads of the damaged files are still
+    finishing, and each of them would print a traceback (hundreds of lines) at an unrelated time."""
+
+    def filtered(unraisable):
+        value = unraisable.exc_value
+        if isinstance(value, RuntimeError) and str(value) == "Event loop is closed":
+            return
+        hook(unraisable)
+
+    filtered.drops_closed_loop_errors = True
+    return filtered
+
+
 @contextlib.contextmanager
 def quiet_orbax():
     """Silences what orbax, absl and asyncio log while a damaged checkpoint fails to restore (a
     truncated file gives thousands of lines of asynchronous tracebacks): the caller says in one
-    line which checkpoint it skipped and why."""
-    names = ("absl", "asyncio", "orbax", "jax._src.distributed", "tensorstore")
+    line which checkpoint it skipped and why. The filter of closed-loop errors stays installed,
+    since the abandoned reads end after the restore has returned."""
+    import gc
+    import sys
+
+    if not getattr(sys.unraisablehook, "drops_closed_loop_errors", False):
+        sys.unraisablehook = _drop_closed_loop_errors(sys.unraisablehook)
+    names = ("absl", "asyncio", "orbax", "tensorstore")
     loggers = [logging.getLogger(name) for name in names]
     levels = [logger.level for logger in loggers]
     for logger in loggers:
@@ -260,8 +284,6 @@ def quiet_orbax():
     try:
         yield
     finally:
-        import gc
-
         gc.collect()  # "Task exception was never retrieved" is logged when a failed task is collected
         for logger, level in zip(loggers, levels):
             logger.setLevel(level)
@@ -327,7 +349,8 @@ def restore_latest(checkpoints: ocp.CheckpointManager, like, log=print, step: in
     None if there is none. A damaged one is set aside (`<out_dir>/damaged_checkpoints/`) with a
     one-line note (`log`) naming its step and the error. With `step`, only checkpoints at or
     before it are tried."""
-    steps = sorted(checkpoints.all_steps(), reverse=True)
+    with quiet_orbax():
+        steps = sorted(checkpoints.all_steps(), reverse=True)
     if step is not None:
         steps = [s for s in steps if s <= step]
     for candidate in steps:
@@ -365,7 +388,8 @@ def _set_aside(checkpoints: ocp.CheckpointManager, step: int, folder: str = DAMA
     while os.path.exists(target):  # the same step set aside twice within a second
         target, suffix = f"{base}.{suffix}", suffix + 1
     shutil.move(source, target)
-    checkpoints.reload()
+    with quiet_orbax():  # it rereads the metadata of the steps left, damaged ones too
+        checkpoints.reload()
     return target
 
 
@@ -394,11 +418,28 @@ def _restore_here() -> ocp.args.StandardRestore:
         return ocp.args.StandardRestore()
 
 
+def _read_params(checkpoints: ocp.CheckpointManager, step: int, verified: bool):
+    """The head parameters of checkpoint `step`, in the saved structure; with `verified`, after
+    checking every part against the checkpoint's digest (format 2 checkpoints have none: one
+    orbax item holding the TrainState)."""
+    with quiet_orbax():
+        if not verified:
+            return checkpoints.restore(step, args=_restore_here())["params"]
+        restored = checkpoints.restore(step, args=ocp.args.Composite(state=_restore_here(),
+                                                                     digest=ocp.args.JsonRestore()))
+    _check_digests(restored["state"], restored["digest"])
+    return restored["state"]["params"]
+
+
 def load_head(run_dir: str, log=print) -> LoadedHead:
     """Restores the head parameters of a `train.py` run (its newest checkpoint that matches its
     digest) with the run's config and base-policy spec; no optimizer state is built. A damaged
     checkpoint is skipped with one line (`log`) and left where it is (evaluation changes no run)."""
     manifest = read_manifest(run_dir)
+    version = manifest.get("format_version")
+    if version not in (FORMAT_VERSION, UNVERIFIED_FORMAT_VERSION):
+        raise RunError(f"{run_dir} is a run of format_version {version!r}; this bcp-jax reads format_version "
+                       f"{FORMAT_VERSION} (and {UNVERIFIED_FORMAT_VERSION}, unverified)")
     config = from_dict(BCPConfig, manifest["config"])
     checkpoints = manager(run_dir)
     steps = sorted(checkpoints.all_steps(), reverse=True)
@@ -406,16 +447,15 @@ def load_head(run_dir: str, log=print) -> LoadedHead:
         raise RunError(f"{run_dir}/{CHECKPOINTS} holds no checkpoint")
     for step in steps:
         try:
-            with quiet_orbax():
-                restored = checkpoints.restore(step, args=ocp.args.Composite(
-                    state=_restore_here(), digest=ocp.args.JsonRestore()))  # the saved structure
-            _check_digests(restored["state"], restored["digest"])
-            params = restored["state"]["params"]
+            params = _read_params(checkpoints, step, verified=version == FORMAT_VERSION)
             break
         except Exception as error:
             log(f"skipping damaged checkpoint {run_dir}/{CHECKPOINTS}/{step}: {_first_line(error)}")
     else:
         raise RunError(f"no readable checkpoint in {run_dir}/{CHECKPOINTS} (tried steps {steps})")
+    if version != FORMAT_VERSION:
+        log(f"{run_dir}: a run of format_version {version}, whose checkpoints carry no digest: "
+            f"checkpoint {step} was read unverified")
     head = make_head(config.head, len(config.horizons.candidates))
     return LoadedHead(head, jax.tree_util.tree_map(jnp.asarray, params), config, manifest.get("base_spec"),
                       step, manifest)

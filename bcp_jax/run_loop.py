@@ -58,21 +58,25 @@ def _seed_dirs(cfg: BCPConfig) -> list[str]:
     return [os.path.join(cfg.out_dir, f"seed_{k}") for k in range(cfg.seeds)]
 
 
-def _read_metrics(run_dir: str, upto: int) -> list[dict]:
-    """metrics.jsonl rows up to step `upto` (a line torn by a kill mid-write is skipped); the file
-    is rewritten to match the restored checkpoint, since the steps after it will be redone."""
+def _metrics_rows(run_dir: str) -> list[dict]:
+    """metrics.jsonl's rows; a line torn by a kill mid-write is skipped."""
     path = os.path.join(run_dir, checkpoint.METRICS)
-    history = []
+    rows = []
     if os.path.exists(path):
         with open(path) as f:
             for line in f.read().splitlines():
                 try:
-                    row = json.loads(line)
+                    rows.append(json.loads(line))
                 except json.JSONDecodeError:
                     continue
-                if row.get("step", 0) <= upto:
-                    history.append(row)
-    atomic_write_bytes(path, "".join(json.dumps(row) + "\n" for row in history).encode())
+    return rows
+
+
+def _read_metrics(run_dir: str, upto: int) -> list[dict]:
+    """metrics.jsonl rows up to step `upto`; the file is rewritten to match the restored
+    checkpoint, since the steps after it will be redone."""
+    history = [row for row in _metrics_rows(run_dir) if row.get("step", 0) <= upto]
+    atomic_write_bytes(os.path.join(run_dir, checkpoint.METRICS), "".join(json.dumps(row) + "\n" for row in history).encode())
     return history
 
 
@@ -105,13 +109,26 @@ def training_plot(history: list[dict], title: str) -> bytes:
     return buf.getvalue()
 
 
-def _refuse_to_start_over(run_dirs: list[str]) -> None:
+def _killed_before_its_first_checkpoint(run_dir: str, found: list[str]) -> bool:
+    """Whether all an earlier run left is metrics of steps before its first checkpoint was due
+    (killed before it): those steps are redone identically, so starting at step 0 loses nothing."""
+    manifest_path = os.path.join(run_dir, checkpoint.MANIFEST)
+    if len(found) != 1 or not found[0].startswith(checkpoint.METRICS) or not os.path.exists(manifest_path):
+        return False
+    every = checkpoint.read_manifest(run_dir).get("run_config", {}).get("checkpoint_every")
+    steps = [row.get("step", 0) for row in _metrics_rows(run_dir)]
+    return isinstance(every, int) and max(steps, default=0) < every
+
+
+def _refuse_to_start_over(run_dirs: list[str], log: Callable[[str], None]) -> None:
     """Starting at step 0 rewrites metrics.jsonl and, in time, the checkpoints: refused where an
     earlier run left work there (metrics, checkpoints, set-aside checkpoints) that no usable
     checkpoint carries on."""
     for run_dir in run_dirs:
         found = checkpoint.history_in(run_dir)
-        if found:
+        if found and _killed_before_its_first_checkpoint(run_dir, found):
+            log(f"{run_dir}: the earlier run stopped before its first checkpoint; starting at step 0")
+        elif found:
             raise checkpoint.RunError(
                 f"{run_dir} holds {'; '.join(found)} but no usable checkpoint: refusing to start over at step 0 "
                 f"on top of them; add --fresh to move them to {run_dir}/{checkpoint.PREVIOUS_RUNS}/ and start "
@@ -196,7 +213,7 @@ def train(
                 checkpoint.set_aside_newer(m, int(states[0].step), log=log)
             log(f"resuming {cfg.out_dir} from step {int(states[0].step)}")
     if int(states[0].step) == 0:
-        _refuse_to_start_over(run_dirs)
+        _refuse_to_start_over(run_dirs, log)
     for k, run_dir in enumerate(run_dirs):
         seed_cfg = dataclasses.replace(cfg, seed=cfg.seed + k, seeds=1, out_dir=run_dir)
         checkpoint.write_manifest(run_dir, seed_cfg, base_manifest, run_config=cfg, num_envs=functions.num_envs,

@@ -35,6 +35,14 @@ def test_train_main_runs_resumes_and_archives(tmp_path, capsys):
     assert train.main(["--config", "configs/cpu.toml", "--resume-from", str(archive), *more]) == 0
     rows = (tmp_path / "again" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["step"] for r in rows] == [1, 2, 3]
+    capsys.readouterr()
+    # another config into the same run: one line naming the key and both values; nothing changed
+    manifest = (tmp_path / "again" / "bcp_manifest.json").read_bytes()
+    other = _tiny(tmp_path, "optim.train_steps=4", "grpo.temperature=1.6", f"out_dir={json.dumps(str(tmp_path / 'again'))}")
+    assert train.main(["--config", "configs/cpu.toml", *other]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "grpo.temperature=1.0" in err and "grpo.temperature=1.6" in err, err
+    assert "--fresh" in err and (tmp_path / "again" / "bcp_manifest.json").read_bytes() == manifest
 
     # eval.py on the trained head: the run's own base, the paired test, the head's size
     eval_cli = _eval_cli()
@@ -53,6 +61,12 @@ def test_train_main_runs_resumes_and_archives(tmp_path, capsys):
     assert sum(map(sum, bcp["horizons_by_time"]["counts"])) == round(2 * bcp["calls"])
     (paired,) = task["paired"]
     assert (paired["a"], paired["b"], paired["n"]) == ("bcp (step 3)", "fixed-50", 2)
+
+    # --fresh: the old run moves to previous_runs/<UTC time>/, a new one starts at step 0
+    assert train.main(["--config", "configs/cpu.toml", "--fresh", *_tiny(tmp_path, "optim.train_steps=1")]) == 0
+    (previous,) = (tmp_path / "run" / "previous_runs").iterdir()
+    assert len((previous / "metrics.jsonl").read_text().splitlines()) == 2
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
 
 
 def test_without_an_accelerator_the_cpu_config_is_announced_first(capsys):

@@ -122,3 +122,50 @@ def test_base_configs_load_and_base_toml_is_the_defaults():
     assert shipped.model.width == 128 and shipped.demos.expert_reads == "noisy"
     with pytest.raises(ConfigError, match="model.kind"):
         load_base_config(str(CONFIGS / "base.toml"), ["model.kind=diffusion"])
+
+
+# ----------------------------------------------------------------------------- non-finite values, suggestions
+
+
+FLOAT_KEYS = ["head.init_std", "reward.delta_plus", "reward.delta_minus", "grpo.temperature", "grpo.clip_low",
+              "grpo.clip_high", "grpo.entropy_coef", "optim.learning_rate", "optim.weight_decay", "optim.grad_clip"]
+
+
+@pytest.mark.parametrize("key", FLOAT_KEYS)
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_every_float_setting_refuses_non_finite_values(key, value):
+    with pytest.raises(ConfigError, match=f"{key}=.* must be a finite number"):
+        load_config(BCPConfig, None, [f"{key}={value}"])
+
+
+def test_check_finite_range_is_one_helper_for_everyone():
+    from bcp_jax.config import check_finite_range, check_range
+
+    assert check_range is check_finite_range
+    check_finite_range("x", 3, low=0, high=3)
+    for bad in (float("nan"), float("inf"), -1, 4, True, "3"):
+        with pytest.raises(ConfigError, match="x="):
+            check_finite_range("x", bad, low=0, high=3)
+    with pytest.raises(ConfigError, match="x=0 must be > 0"):
+        check_finite_range("x", 0, low=0, low_open=True)
+
+
+@pytest.mark.parametrize("wrong, meant", [("train_steps", "optim.train_steps"), ("temperature", "grpo.temperature"),
+                                          ("optim.learnig_rate", "optim.learning_rate"), ("hed.width", "head.width"),
+                                          ("grpo.train_steps", "optim.train_steps")])
+def test_an_unknown_key_names_the_closest_known_one(wrong, meant):
+    with pytest.raises(ConfigError, match=rf"unknown config key {wrong} \(did you mean {meant}\?\)"):
+        load_config(BCPConfig, None, [f"{wrong}=1"])
+
+
+def test_an_unknown_key_in_a_file_is_suggested_too(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[optim]\ntrain_step = 3\n")
+    with pytest.raises(ConfigError, match=r"unknown config key optim.train_step \(did you mean optim.train_steps\?\)"):
+        load_config(BCPConfig, path)
+
+
+@pytest.mark.parametrize("key", ["out_dir", "base_policy"])
+def test_empty_paths_are_refused(key):
+    with pytest.raises(ConfigError, match=f"{key}='' must not be empty"):
+        load_config(BCPConfig, None, [f'{key}=""'])

@@ -3,7 +3,7 @@ verified fallback or one line, never a run that trains on. Each test damages som
 of orbax's own files, real tar.gz archives, real configs and base-policy manifests (no mocks).
 docs/RELIABILITY.md lists each case with what the user sees.
 
-The runs are the pure-JAX task of tests/synthetic_env.py (no MJX), made once per session; the
+The runs are the pure-JAX task of tests/synthetic_env.py (no MJX), made once per pytest run; the
 command-line cases stop before anything compiles."""
 
 import json
@@ -121,16 +121,26 @@ def test_a_changed_digest_is_caught_too(run_copy, like):
     assert "key_data does not match its sha256 digest" in notes[0], notes
 
 
-def test_a_truncated_checkpoint_is_one_line_not_a_flood_of_tracebacks(run_copy, like, capfd):
-    for path in (run_copy / "checkpoints" / "4").rglob("*"):
-        if path.is_file():
+def _damage_files(step_dir, how):
+    for path in step_dir.rglob("*"):
+        if not path.is_file() or (how != "all files truncated" and path.parent.name != "d"):
+            continue
+        if how == "data files zeroed":
+            path.write_bytes(b"\0" * path.stat().st_size)
+        else:
             path.write_bytes(path.read_bytes()[: path.stat().st_size // 3])
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("how", ["all files truncated", "data files truncated", "data files zeroed"])
+def test_a_damaged_checkpoint_is_one_line_not_a_flood_of_tracebacks(run_copy, like, capfd, how):
+    _damage_files(run_copy / "checkpoints" / "4", how)
     capfd.readouterr()
     notes = []
     assert int(restore(run_copy, like, notes).step) == 3
     captured = capfd.readouterr()
     assert len(notes) == 1 and "skipping damaged checkpoint" in notes[0], notes
-    assert len((captured.out + captured.err).strip().splitlines()) <= 2, (captured.out + captured.err)[-2000:]
+    assert (captured.out + captured.err).strip() == "", (captured.out + captured.err)[-2000:]
 
 
 def test_a_second_save_of_a_step_replaces_the_first(tmp_path, like):
@@ -168,6 +178,23 @@ def test_a_save_older_than_the_newest_checkpoint_is_not_lost(tmp_path, like):
     checkpoint.save_state(manager, like.replace(step=like.step + 2))
     assert sorted(manager.all_steps()) == [2] and "newer checkpoints [9]" in notes[0]
     assert os.listdir(tmp_path / "superseded_checkpoints")[0].startswith("9-")
+
+
+def test_seeds_resumed_at_an_older_step_save_again(tmp_path):
+    """Seed 1's newest checkpoint is damaged, so both seeds resume at the step before it; seed 0's
+    newer checkpoint is moved aside, or orbax would skip (with only a warning) every save after."""
+    cfg = config(tmp_path / "run", "optim.train_steps=3", "seeds=2")
+    train(cfg, se.JumpingGoalEnv(), se.Policy(), log=quiet)
+    corrupt_silently(tmp_path / "run" / "seed_1", 3, "params")
+    notes = []
+    result = train(config(tmp_path / "run", "optim.train_steps=4", "seeds=2"), se.JumpingGoalEnv(), se.Policy(),
+                   log=notes.append)
+    assert result.finished and result.step == 4
+    assert any("seed_1/checkpoints/3" in note and "params does not match" in note for note in notes), notes
+    assert any("resuming at step 2: moved the newer checkpoints [3]" in note for note in notes), notes
+    for k in range(2):
+        assert sorted(checkpoint.manager(str(tmp_path / "run" / f"seed_{k}")).all_steps()) == [2, 3, 4]
+    assert os.listdir(tmp_path / "run" / "seed_0" / "superseded_checkpoints")[0].startswith("3-")
 
 
 def test_all_checkpoints_damaged_refuses_twice_then_fresh_keeps_the_old_run(run_copy):
@@ -216,6 +243,12 @@ def test_the_stop_message_names_no_checkpoint_that_does_not_exist(tmp_path):
               NanPolicy(), log=quiet)
     assert "no checkpoint was written yet" in str(stopped.value) and "step 0" not in str(stopped.value)
     assert not (tmp_path / "run" / "checkpoints").exists() or not os.listdir(tmp_path / "run" / "checkpoints")
+    # metrics of steps before the first checkpoint was due are all it left: a rerun starts over
+    notes = []
+    result = train(config(tmp_path / "run", "optim.train_steps=3", "checkpoint_every=10"), se.JumpingGoalEnv(),
+                   se.Policy(), log=notes.append)
+    assert result.finished and any("stopped before its first checkpoint" in note for note in notes), notes
+    assert [json.loads(line)["step"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()] == [1, 2, 3]
 
 
 # ----------------------------------------------------------------------------- resume only the same run
@@ -256,6 +289,20 @@ def test_train_steps_checkpoint_every_and_out_dir_may_change(finished_run, tmp_p
     result = train(config(tmp_path / "elsewhere", "optim.train_steps=5", "checkpoint_every=5"), se.JumpingGoalEnv(),
                    se.Policy(), log=notes.append)
     assert result.finished and result.step == 5 and any("from step 4" in note for note in notes), notes
+
+
+def test_a_run_of_the_previous_format_is_read_unverified_and_not_resumed(tmp_path):
+    run = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "results", "runs",
+                       "abl_temperature_1_6", "run.tar.gz")
+    if not os.path.isfile(run):
+        pytest.skip(f"{run} is not in this tree")
+    checkpoint.extract_archive(run, str(tmp_path / "old"))
+    notes = []
+    head = checkpoint.load_head(str(tmp_path / "old"), log=notes.append)
+    assert head.step == 300 and notes == [f"{tmp_path / 'old'}: a run of format_version 2, whose checkpoints "
+                                          "carry no digest: checkpoint 300 was read unverified"]
+    with pytest.raises(checkpoint.RunError, match="format_version=2, this bcp-jax writes 3; to start a new run"):
+        checkpoint.check_same_run(checkpoint.read_manifest(str(tmp_path / "old")), head.config, str(tmp_path / "old"))
 
 
 # ----------------------------------------------------------------------------- archives
@@ -306,7 +353,8 @@ def test_a_damaged_checkpoint_inside_an_intact_archive_falls_back(finished_run, 
     checkpoint.write_archive(str(run_copy), str(tmp_path / "again.tar.gz"), 4)
     checkpoint.extract_archive(str(tmp_path / "again.tar.gz"), str(tmp_path / "out"))
     notes = []
-    assert restore(tmp_path / "out", like, notes) is None  # the archive holds checkpoint 4 only
+    with pytest.raises(checkpoint.RunError, match="no readable checkpoint"):  # it holds checkpoint 4 only
+        restore(tmp_path / "out", like, notes)
     assert "params does not match its sha256 digest" in notes[0]
     with pytest.raises(checkpoint.RunError, match="refusing to start over"):
         train(config(tmp_path / "out", "optim.train_steps=5"), se.JumpingGoalEnv(), se.Policy(), log=quiet)

@@ -8,7 +8,9 @@ Sub-commands:
       train the continuation head on ``task`` with a fixed-horizon reference rollout; the base
       policy (``base_policy``: a shipped name or an export directory) is trained first when a
       shipped name has no artifact. Orbax checkpoints in ``<out_dir>/checkpoints`` (resumes),
-      metrics in ``<out_dir>/metrics.jsonl``, curves in ``<out_dir>/training.png``.
+      metrics in ``<out_dir>/metrics.jsonl``, curves in ``<out_dir>/training.png``. A resume must
+      have the run's own config (only optim.train_steps, checkpoint_every, out_dir and --time-limit
+      may change) and base policy; ``--fresh`` moves an earlier run to ``<out_dir>/previous_runs/``.
   python train.py base  --config configs/base.toml [key=value ...]
       collect scripted-expert demos if ``demos.dir`` has none, train a base policy by behaviour
       cloning (``model.kind=flow`` or ``act``) with orbax checkpoints (resumes), save the loss curve
@@ -23,7 +25,6 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -58,24 +59,33 @@ def _plot_loss(history: list[dict], path: str, title: str) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+class _StepBar:
+    """A tqdm bar drawn from the first step a training loop reports (`show(step, **postfix)`).
+    Created then, not before: a run refused before its first step leaves its one error line alone
+    on the terminal, and the rate (and so the ETA) counts from the first reported step. From step 0,
+    a resumed run's bar would spread this process's time over the resumed steps too and read low
+    (2.11 s/step where the steps took 2.7 s), and a fresh run's would count the first compile."""
+
+    def __init__(self, total: int, desc: str):
+        self.total, self.desc, self.bar = total, desc, None
+
+    def show(self, step: int, **postfix) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, initial=step, desc=self.desc, unit="step", dynamic_ncols=True)
+        self.bar.n = step
+        self.bar.set_postfix(**postfix)  # refreshes the bar
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _step_bar(total: int, desc: str):
-    """A tqdm bar for a training loop that reports its step through a callback, and that callback
-    (`show(step, **postfix)`). The rate (and so the ETA) counts from the first step this process
-    reports: from step 0, a resumed run's bar spreads this process's time over the resumed steps
-    too and reads low (2.11 s/step where the steps took 2.7 s), and a fresh run's
-    counts the first step's compile."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, unit="step", dynamic_ncols=True)
-
-    def show(step: int, **postfix) -> None:
-        if bar.n == 0:  # the first report: steps count from 1
-            bar.reset(total=total)
-            bar.initial = step
-        bar.n = step
-        bar.set_postfix(**postfix)  # refreshes the bar
-
-    return bar, show
+    """A `_StepBar` and its `show` callback."""
+    bar = _StepBar(total, desc)
+    return bar, bar.show
 
 
 def _missing_demo_tasks(cfg, setting: str) -> list[str]:
@@ -212,7 +222,7 @@ def _ensure_base_policy(cfg, log):
         name = trained
     try:
         policy = load_policy(name, expect=expect)
-    except (OSError, ValueError, KeyError, TypeError) as error:  # missing or broken manifest, changed bytes, other H
+    except (OSError, ValueError, KeyError, TypeError) as error:  # a broken manifest, changed bytes, another H
         raise RunError(f"base_policy={cfg.base_policy!r}: cannot load it: {_one_line(error)}") from None
     if cfg.task not in policy.spec.tasks:
         raise RunError(f"base policy '{cfg.base_policy}' was trained on tasks {list(policy.spec.tasks)}, "
@@ -333,7 +343,7 @@ def cmd_bcp(args) -> int:
         result = train(cfg, env, policy, progress, log=tqdm.write, time_limit=args.time_limit, archive=args.archive,
                        base_manifest=read_policy_manifest(base_path), start_time=START_TIME)
     finally:
-        bar.close()  # before the error line, so that it stands on a line of its own
+        bar.close()  # before any error line, so that it stands on a line of its own
     if result.history:
         last = result.history[-1]
         print(f"step {last['step']}: success {last['charts/success_rate']:.3f} (reference "
@@ -407,7 +417,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: {error}", file=sys.stderr)
         return 2
     except OSError as error:  # a file or directory the user named cannot be read or written
-        print(f"{PROG}: {error.filename + ': ' if error.filename else ''}{error.strerror or _one_line(error)}",
+        print(f"{PROG}: {str(error.filename) + ': ' if error.filename else ''}{error.strerror or _one_line(error)}",
               file=sys.stderr)
         return 2
 
