@@ -321,7 +321,7 @@ def test_setting_config_errors():
         BaseTrainConfig(demos=DemoConfig(settings=("clean", "randomized"), setting_weights=(0.5, 0.6))).validate()
     with pytest.raises(ConfigError, match="one weight per entry"):
         BaseTrainConfig(demos=DemoConfig(settings=("clean", "randomized"), setting_weights=(1.0,))).validate()
-    with pytest.raises(ConfigError, match="unknown config key demos.setting;"):
+    with pytest.raises(ConfigError, match=r"unknown config key demos.setting \(did you mean demos.settings\?\);"):
         load_base_config(None, ["demos.setting=clean"])
 
 
