@@ -368,11 +368,27 @@ def _replace_path(config, path, value, prefix, root):
     return dataclasses.replace(config, **{name: _replace_path(child, path[1:], value, f"{prefix}{name}.", root)})
 
 
+def resolve_config_path(path: str | Path) -> Path:
+    """`path` itself when it exists; else, for a `configs/...` path, the copy installed with the
+    package (`bcp_jax.configs`), so `bcp-train` and `bcp-eval` find the default configs from any
+    directory. Returns `path` unchanged when neither exists (the caller reports it)."""
+    path = Path(path)
+    if path.is_file() or not path.parts or path.parts[0] != "configs":
+        return path
+    from importlib import resources
+
+    try:
+        installed = Path(str(resources.files("bcp_jax.configs").joinpath(*path.parts[1:])))
+    except ModuleNotFoundError:
+        return path
+    return installed if installed.is_file() else path
+
+
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
     """Loads `cls` from an optional TOML file, applies overrides, validates, and returns it."""
     values: dict[str, Any] = {}
     if path is not None:
-        path = Path(path)
+        path = resolve_config_path(path)
         if not path.is_file():
             raise ConfigError(f"config file {path} does not exist")
         try:

@@ -169,3 +169,14 @@ def test_an_unknown_key_in_a_file_is_suggested_too(tmp_path):
 def test_empty_paths_are_refused(key):
     with pytest.raises(ConfigError, match=f"{key}='' must not be empty"):
         load_config(BCPConfig, None, [f'{key}=""'])
+
+
+def test_default_configs_load_from_any_directory(tmp_path, monkeypatch):
+    # bcp-train / bcp-eval name configs/*.toml; outside a checkout they come from the installed package
+    from bcp_jax.config import BCPConfig, load_config, resolve_config_path
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_config_path("configs/cpu.toml").is_file()
+    assert load_config(BCPConfig, "configs/default.toml").task == "hang_ring"
+    with pytest.raises(ConfigError, match="config file configs/missing.toml does not exist"):
+        load_config(BCPConfig, "configs/missing.toml")
