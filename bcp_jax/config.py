@@ -51,15 +51,15 @@ class HeadConfig:
 
     def validate(self, prefix: str = "head") -> None:
         check_choice(f"{prefix}.kind", self.kind, HEAD_KINDS)
-        check_range(f"{prefix}.num_layers", self.num_layers, low=1)
-        check_range(f"{prefix}.num_heads", self.num_heads, low=1)
-        check_range(f"{prefix}.width", self.width, low=1)
+        check_finite_range(f"{prefix}.num_layers", self.num_layers, low=1)
+        check_finite_range(f"{prefix}.num_heads", self.num_heads, low=1)
+        check_finite_range(f"{prefix}.width", self.width, low=1)
         if self.width % self.num_heads:
             raise ConfigError(
                 f"{prefix}.width={self.width} must be divisible by {prefix}.num_heads={self.num_heads}"
             )
-        check_range(f"{prefix}.mlp_ratio", self.mlp_ratio, low=1)
-        check_range(f"{prefix}.init_std", self.init_std, low=0.0, low_open=True)
+        check_finite_range(f"{prefix}.mlp_ratio", self.mlp_ratio, low=1)
+        check_finite_range(f"{prefix}.init_std", self.init_std, low=0.0, low_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,12 +72,12 @@ class HorizonConfig:
     reference_horizon: int = 0
 
     def validate(self, prefix: str = "horizons") -> None:
-        check_range(f"{prefix}.prediction_horizon", self.prediction_horizon, low=1)
+        check_finite_range(f"{prefix}.prediction_horizon", self.prediction_horizon, low=1)
         try:
             validate_horizons(self.candidates, self.prediction_horizon)
         except ValueError as error:
             raise ConfigError(f"{prefix}.candidates={list(self.candidates)}: {error}") from None
-        check_range(f"{prefix}.reference_horizon", self.reference_horizon, low=0, high=self.prediction_horizon)
+        check_finite_range(f"{prefix}.reference_horizon", self.reference_horizon, low=0, high=self.prediction_horizon)
 
     @property
     def reference_steps(self) -> int:
@@ -94,8 +94,8 @@ class RewardConfig:
 
     def validate(self, prefix: str = "reward") -> None:
         check_choice(f"{prefix}.kind", self.kind, ("rer", "success"))
-        check_range(f"{prefix}.delta_plus", self.delta_plus, low=0.0)
-        check_range(f"{prefix}.delta_minus", self.delta_minus, low=0.0)
+        check_finite_range(f"{prefix}.delta_plus", self.delta_plus, low=0.0)
+        check_finite_range(f"{prefix}.delta_minus", self.delta_minus, low=0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,20 +126,20 @@ class GRPOConfig:
         return self.rollout_epochs * self.instances_per_step * self.group_size
 
     def validate(self, prefix: str = "grpo") -> None:
-        check_range(f"{prefix}.group_size", self.group_size, low=2)
-        check_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
-        check_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
-        check_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
-        check_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
+        check_finite_range(f"{prefix}.group_size", self.group_size, low=2)
+        check_finite_range(f"{prefix}.instances_per_step", self.instances_per_step, low=1)
+        check_finite_range(f"{prefix}.temperature", self.temperature, low=0.0, low_open=True)
+        check_finite_range(f"{prefix}.clip_low", self.clip_low, low=0.0, high=1.0)
+        check_finite_range(f"{prefix}.clip_high", self.clip_high, low=0.0)
         if self.clip_high < self.clip_low:
             raise ConfigError(
                 f"{prefix}.clip_high={self.clip_high} must be >= {prefix}.clip_low={self.clip_low}"
             )
-        check_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
-        check_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
-        check_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
-        check_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
-        check_range(f"{prefix}.plan_batch", self.plan_batch, low=-1)
+        check_finite_range(f"{prefix}.entropy_coef", self.entropy_coef, low=0.0)
+        check_finite_range(f"{prefix}.update_epochs", self.update_epochs, low=1)
+        check_finite_range(f"{prefix}.batch_decisions", self.batch_decisions, low=1)
+        check_finite_range(f"{prefix}.rollout_epochs", self.rollout_epochs, low=1)
+        check_finite_range(f"{prefix}.plan_batch", self.plan_batch, low=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,11 +154,11 @@ class OptimConfig:
     train_steps: int = 300
 
     def validate(self, prefix: str = "optim") -> None:
-        check_range(f"{prefix}.learning_rate", self.learning_rate, low=0.0, low_open=True)
+        check_finite_range(f"{prefix}.learning_rate", self.learning_rate, low=0.0, low_open=True)
         check_choice(f"{prefix}.schedule", self.schedule, ("constant", "cosine"))
-        check_range(f"{prefix}.weight_decay", self.weight_decay, low=0.0)
-        check_range(f"{prefix}.grad_clip", self.grad_clip, low=0.0, low_open=True)
-        check_range(f"{prefix}.train_steps", self.train_steps, low=1)
+        check_finite_range(f"{prefix}.weight_decay", self.weight_decay, low=0.0)
+        check_finite_range(f"{prefix}.grad_clip", self.grad_clip, low=0.0, low_open=True)
+        check_finite_range(f"{prefix}.train_steps", self.train_steps, low=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,10 +186,10 @@ class BCPConfig:
     """Split the env batch over all visible devices (seeds = 1)."""
 
     def validate(self, prefix: str = "") -> None:
-        check_range(f"{prefix}seed", self.seed, low=0)
-        check_range(f"{prefix}seeds", self.seeds, low=1)
-        check_range(f"{prefix}episode_length", self.episode_length, low=0)
-        check_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
+        check_finite_range(f"{prefix}seed", self.seed, low=0)
+        check_finite_range(f"{prefix}seeds", self.seeds, low=1)
+        check_finite_range(f"{prefix}episode_length", self.episode_length, low=0)
+        check_finite_range(f"{prefix}checkpoint_every", self.checkpoint_every, low=1)
         check_choice(f"{prefix}setting", self.setting, ("clean", "randomized"))
         check_nonempty(f"{prefix}out_dir", self.out_dir)
         check_nonempty(f"{prefix}base_policy", self.base_policy)
@@ -221,8 +221,6 @@ def check_finite_range(key: str, value: Any, low=None, high=None, low_open: bool
     if high is not None and value > high:
         raise ConfigError(f"{key}={value!r} must be <= {high}")
 
-
-check_range = check_finite_range  # the name the section validators (and eval_config) use
 
 
 def check_nonempty(key: str, value: str) -> None:

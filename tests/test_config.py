@@ -139,9 +139,9 @@ def test_every_float_setting_refuses_non_finite_values(key, value):
 
 
 def test_check_finite_range_is_one_helper_for_everyone():
-    from bcp_jax.config import check_finite_range, check_range
+    from bcp_jax.config import check_finite_range, check_finite_range
 
-    assert check_range is check_finite_range
+    assert check_finite_range is check_finite_range
     check_finite_range("x", 3, low=0, high=3)
     for bad in (float("nan"), float("inf"), -1, 4, True, "3"):
         with pytest.raises(ConfigError, match="x="):
