@@ -7,10 +7,11 @@ map by a factor T, and the distribution it samples from sees only the map divide
 run this prints the Frobenius norm of the effective output map, diag(final_norm.scale) @
 logits.kernel, of the logits bias, the run's temperature, and both norms divided by it.
 
-Each argument is a train.py out_dir with its checkpoints, or a folder holding a committed
-`run.tar.gz` (docs/results/runs/NAME), unpacked to a temporary folder first:
+Each argument is a shipped head (`flow/hang_ring`), a train.py out_dir with its checkpoints, or
+a folder holding a committed `run.tar.gz` (docs/results/runs/NAME), unpacked to a temporary
+folder first:
 
-    python experiments/logit_scale.py docs/results/runs/main_hang_ring docs/results/runs/abl_temperature_1_6
+    python experiments/logit_scale.py flow/hang_ring docs/results/runs/abl_temperature_1_6
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import tempfile
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from bcp_jax import checkpoint  # noqa: E402
+from bcp_jax import checkpoint, head_assets  # noqa: E402
 
 
 def output_scale(params) -> tuple[float, float]:
@@ -36,7 +37,10 @@ def output_scale(params) -> tuple[float, float]:
 
 
 def load_run(path: str, scratch: str):
-    """The head of `path`: a run folder with checkpoints/, else one with a run.tar.gz to unpack."""
+    """The head of `path`: a shipped head's name (`flow/hang_ring`), a run folder with
+    checkpoints/, else one with a run.tar.gz to unpack."""
+    if path in head_assets.list_shipped_heads():
+        return head_assets.load_shipped_head(path)
     if os.path.isdir(os.path.join(path, "checkpoints")):
         return checkpoint.load_head(path, log=lambda text: print(text, file=sys.stderr))
     archive = os.path.join(path, "run.tar.gz")
@@ -49,7 +53,7 @@ def load_run(path: str, scratch: str):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("runs", nargs="+", help="train.py out_dirs or docs/results/runs/NAME folders")
+    parser.add_argument("runs", nargs="+", help="shipped heads (flow/hang_ring), train.py out_dirs or docs/results/runs/NAME folders")
     args = parser.parse_args(argv)
     print("| run | step | temperature T | output map norm | bias norm | output map norm / T | bias norm / T |")
     print("| --- | --- | --- | --- | --- | --- | --- |")

@@ -48,3 +48,12 @@ def test_a_committed_archive_is_read_with_its_temperature(capsys):
     name, step, temperature, kernel_norm, _, kernel_over_t, _ = [cell.strip() for cell in row[1:-1]]
     assert (name, step, temperature) == ("abl_temperature_1_6", "300", "1.6")
     assert float(kernel_over_t) == pytest.approx(float(kernel_norm) / 1.6, abs=2e-3)
+
+
+def test_a_shipped_head_is_read_with_its_temperature(capsys):
+    # the default config's head at T = 1: its output map divided by T is the map itself
+    assert logit_scale.main(["flow/hang_ring"]) == 0
+    row = capsys.readouterr().out.strip().splitlines()[-1].split("|")
+    name, step, temperature, kernel_norm, _, kernel_over_t, _ = [cell.strip() for cell in row[1:-1]]
+    assert (name, step, temperature) == ("hang_ring", "300", "1")
+    assert float(kernel_over_t) == pytest.approx(float(kernel_norm)) and float(kernel_norm) > 0
