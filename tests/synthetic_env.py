@@ -86,3 +86,14 @@ class Policy:
 
     apply = staticmethod(base_policy)
     params = None
+
+
+class NanPolicy:
+    """A base whose tokens are all nan: every training step on it is non-finite."""
+
+    params = None
+
+    @staticmethod
+    def apply(params, obs, key):
+        out = base_policy(params, obs, key)
+        return dict(out, tokens=out["tokens"] * jnp.nan)

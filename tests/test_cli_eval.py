@@ -64,12 +64,13 @@ def test_bad_config_key_or_value_is_one_line_and_exit_2(tmp_path, capsys):
 
 
 def test_an_unknown_head_lists_the_shipped_ones(tmp_path, capsys):
-    from bcp_jax.eval.loading import shipped_head_names
+    from bcp_jax.head_assets import list_shipped_heads
 
     assert eval_cli.main(["compare", "--head", "flow/nope", "--tasks", "place_pad", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "shipped heads: " in err, err
-    for name in shipped_head_names():
+    assert list_shipped_heads()  # the heads ship with the package
+    for name in list_shipped_heads():
         assert name in err
 
 
@@ -217,11 +218,7 @@ def test_sweep_of_two_phases(tmp_path):
 
 
 def test_compare_of_a_shipped_head_on_its_own_base(tmp_path):
-    from bcp_jax.eval.loading import shipped_head_names
-
-    name = "flow/place_pad"  # a head on its own task
-    if name not in shipped_head_names():
-        pytest.skip(f"{name} is not shipped in this install")
+    name = "flow/place_pad"  # a head on its own task; the heads ship with the package
     out = tmp_path / "shipped"
     argv = ["compare", "--head", name, "--tasks", "place_pad", "--episode-length", "40", "--strategies", "bcp",
             "--episodes", "1", "--batch-size", "1", "--out", str(out)]

@@ -40,9 +40,7 @@ def test_a_folder_without_checkpoints_or_archive_is_refused(tmp_path, capsys):
 
 
 def test_a_committed_archive_is_read_with_its_temperature(capsys):
-    run = os.path.join(ROOT, "docs", "results", "runs", "abl_temperature_1_6")
-    if not os.path.isfile(os.path.join(run, "run.tar.gz")):
-        pytest.skip(f"{run}/run.tar.gz is not in this tree (run archives leave it; commit 3cad9f3 holds them all)")
+    run = os.path.join(ROOT, "docs", "results", "runs", "abl_temperature_1_6")  # an archive of the tree
     assert logit_scale.main([run]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1].split("|")
     name, step, temperature, kernel_norm, _, kernel_over_t, _ = [cell.strip() for cell in row[1:-1]]

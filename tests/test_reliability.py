@@ -220,18 +220,9 @@ def test_all_checkpoints_damaged_refuses_twice_then_fresh_keeps_the_old_run(run_
     assert result.finished and result.step == 5
 
 
-class NanPolicy:
-    params = None
-
-    @staticmethod
-    def apply(params, obs, key):
-        out = se.base_policy(params, obs, key)
-        return dict(out, tokens=out["tokens"] * np.nan)
-
-
 def test_a_run_whose_last_steps_were_refused_does_not_finish(run_copy):
     with pytest.raises(NonFiniteError) as stopped:  # 2 refused steps: fewer than the stop rule's 3
-        train(config(run_copy, "optim.train_steps=6"), se.JumpingGoalEnv(), NanPolicy(), log=quiet)
+        train(config(run_copy, "optim.train_steps=6"), se.JumpingGoalEnv(), se.NanPolicy(), log=quiet)
     message = str(stopped.value)
     assert "stopped at step 6 of 6" in message and "last good checkpoint is step 4" in message, message
     assert (run_copy / "checkpoints" / "4").is_dir()
@@ -240,7 +231,7 @@ def test_a_run_whose_last_steps_were_refused_does_not_finish(run_copy):
 def test_the_stop_message_names_no_checkpoint_that_does_not_exist(tmp_path):
     with pytest.raises(NonFiniteError) as stopped:
         train(config(tmp_path / "run", "optim.train_steps=3", "checkpoint_every=10"), se.JumpingGoalEnv(),
-              NanPolicy(), log=quiet)
+              se.NanPolicy(), log=quiet)
     assert "no checkpoint was written yet" in str(stopped.value) and "step 0" not in str(stopped.value)
     assert not (tmp_path / "run" / "checkpoints").exists() or not os.listdir(tmp_path / "run" / "checkpoints")
     # metrics of steps before the first checkpoint was due are all it left: a rerun starts over
@@ -293,9 +284,7 @@ def test_train_steps_checkpoint_every_and_out_dir_may_change(finished_run, tmp_p
 
 def test_a_run_of_the_previous_format_is_read_unverified_and_not_resumed(tmp_path):
     run = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "results", "runs",
-                       "abl_temperature_1_6", "run.tar.gz")
-    if not os.path.isfile(run):
-        pytest.skip(f"{run} is not in this tree")
+                       "abl_temperature_1_6", "run.tar.gz")  # a committed run of the previous format
     checkpoint.extract_archive(run, str(tmp_path / "old"))
     notes = []
     head = checkpoint.load_head(str(tmp_path / "old"), log=notes.append)

@@ -1,10 +1,10 @@
 """The repository speaks of bcp-jax only: no words about how its results were produced.
 
-Greps every text file git knows (tracked, plus untracked files that are not ignored) for words
-that describe the machinery around the project rather than the project: numbered work sessions,
-machines lent for a while, files carried in parts, paths outside the repository, links to a
-design file the repository does not have, and issue numbers. Result JSON under docs/results is
-data (a device name there is provenance) and is not searched. The failure lists file:line.
+Greps every text file git knows (tracked, plus untracked files that are not ignored) for the
+patterns below: words about the process around the project rather than the library, paths
+outside the repository, links to files it does not have, and issue numbers. Result JSON under
+docs/results is data (a device name there is provenance) and is not searched. The failure lists
+file:line.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ PATTERNS = {
     "missing design file": r"\bDESIGN\.md\b",
     "sessions log": r"\bSESSIONS\.md\b",
     "transfer plumbing": r"carry_parts|device_tree\.sh|pack_site\.sh|gpu_sittings|\.gpucarry|\.gpusite|bcp_stash|files_at",
-    # the scripts that drove lent machines are gone; nothing may point at them
+    # scripts the repository no longer has; nothing may point at them
     "removed GPU-machine script": r"bench/gpu_\w+\.sh",
     "issue number": r"\bissue[ -]#?\d+|\bissue #\d+",
 }

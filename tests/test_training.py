@@ -364,19 +364,11 @@ def test_three_non_finite_steps_stop_and_keep_the_last_good_checkpoint(tmp_path)
     train(good, se.JumpingGoalEnv(), se.Policy(), log=lambda text: None)
     before = checkpoint.load_head(str(out_dir), log=lambda text: None)
 
-    class NanPolicy:
-        params = None
-
-        @staticmethod
-        def apply(params, obs, key):
-            out = se.base_policy(params, obs, key)
-            return dict(out, tokens=out["tokens"] * jnp.nan)
-
     notes = []
     more = synthetic_config("grpo.instances_per_step=2", "optim.train_steps=10", "checkpoint_every=1",
                             f"out_dir={json.dumps(str(out_dir))}")
     with pytest.raises(NonFiniteError, match="3 non-finite steps in a row.*last good checkpoint is step 2"):
-        train(more, se.JumpingGoalEnv(), NanPolicy(), log=notes.append)
+        train(more, se.JumpingGoalEnv(), se.NanPolicy(), log=notes.append)
     assert sum("update not applied" in note for note in notes) == 3
     after = checkpoint.load_head(str(out_dir), log=lambda text: None)
     assert after.step == 2

@@ -14,17 +14,6 @@ from bcp_jax.eval.config import EvalConfig
 from bcp_jax.eval.registry import PREDICTION_HORIZON, Strategy, parse_strategy_name
 
 
-def shipped_head_names() -> list[str]:
-    """Names of the heads shipped with the package (`flow/hang_ring`, ...)."""
-    try:
-        from bcp_jax.head_assets import list_shipped_heads
-    except ModuleNotFoundError as error:
-        if error.name != "bcp_jax.head_assets":
-            raise
-        return []  # an install without shipped heads
-    return sorted(list_shipped_heads())
-
-
 def _first_line(error: BaseException) -> str:
     return (str(error).strip().splitlines() or [type(error).__name__])[0]
 
@@ -40,11 +29,12 @@ def load_head(source: str, key: str = "head"):
             return checkpoint.load_head(source)
         except FileNotFoundError as error:
             raise ConfigError(f"{key}={source!r}: {_first_line(error)}") from None
-    names = shipped_head_names()
+    from bcp_jax.head_assets import list_shipped_heads, load_shipped_head
+
+    names = list_shipped_heads()
     if source not in names:
         raise ConfigError(f"{key}={source!r} is neither a run directory nor a shipped head; shipped heads: "
                           f"{', '.join(names) or 'none in this install'}")
-    from bcp_jax.head_assets import load_shipped_head
 
     try:
         return load_shipped_head(source)
